@@ -19,10 +19,10 @@ Pairs: Middlebury motorcycle (``skimage.data.stereo_motorcycle()``, always) and 
 hole mask is added to the union (default: ``tests/data/steadiness/aloe_iw3_holes.png``). The Aloe images are not
 in this repository (Middlebury data, not redistributed here).
 
-``fast`` is called with the left view (``fast_fill(..., left=left)``, as ``synthesize_view`` does). On Aloe it scores
-0.52 (iw3 0.34): what is left is the warp's own change on the pixels only iw3 leaves empty (~0.17 of it) and whole
-runs whose far side changes surface when a one-pixel sliver of background between the hole and a nearer surface
-appears or vanishes with the depth (a discrete event no colour rule on that row makes continuous).
+``fast`` is called with the left view and its disparity (``fast_fill(..., left=left, disparity=d)``, as
+``synthesize_view`` does). Figures on this machine (numpy, one frame pair): motorcycle steadiness 1.99 in the union
+(iw3 3.13), hole PSNR 16.96, full PSNR 23.82 dB; Aloe 0.33 (iw3 0.34), 18.57, 24.79 dB. What is left on Aloe is
+mostly the warp's own change on the pixels that only iw3 leaves empty (about half of the 0.33).
 
 Run: ``python benchmarks/bench_steadiness.py [--aloe DIR] [--no-diffusion]``.
 """
@@ -59,7 +59,8 @@ IW3_FIGURES = {
     "aloe": (0.34, 0.74, 0.14, 16.35, 23.10),
 }
 
-Fill = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]  # (left, warped, holes, order)
+# (left, disparity, warped, holes, order) -> filled
+Fill = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass
@@ -123,7 +124,8 @@ def compensation(order: np.ndarray, holes: np.ndarray) -> np.ndarray:
     return np.where(holes, at_holes, order).astype(np.float32)
 
 
-def row_copy_fill(left: np.ndarray, warped: np.ndarray, holes: np.ndarray, order: np.ndarray) -> np.ndarray:
+def row_copy_fill(left: np.ndarray, disparity: np.ndarray, warped: np.ndarray, holes: np.ndarray,
+                  order: np.ndarray) -> np.ndarray:
     """The straightforward reference: each hole pixel copies the nearest valid pixel of its row on the side whose
     warped disparity is smaller (farther); one side only at the border; rows with none stay 0."""
     height, width = holes.shape
@@ -139,20 +141,22 @@ def row_copy_fill(left: np.ndarray, warped: np.ndarray, holes: np.ndarray, order
     return filled.astype(np.uint8)
 
 
-def fast(left: np.ndarray, warped: np.ndarray, holes: np.ndarray, order: np.ndarray) -> np.ndarray:
-    return fast_fill(warped, holes, order, left=left)  # as synthesize_view calls it
+def fast(left: np.ndarray, disparity: np.ndarray, warped: np.ndarray, holes: np.ndarray,
+         order: np.ndarray) -> np.ndarray:
+    return fast_fill(warped, holes, order, left=left, disparity=disparity)  # as synthesize_view calls it
 
 
 def measure(pair: Pair, fill: Fill) -> dict[str, float]:
     """Steadiness inside / outside the union hole mask and inside our own holes (what the fill alone decides: the
     union also holds pixels where only iw3 has holes and our warp's output is scored), hole PSNR, full PSNR, and
     the fill's seconds for one frame."""
+    disparity2 = pair.disparity * np.float32(SCALE)
     warped1, holes1, order1 = forward_warp(pair.left, pair.disparity, return_depth_order=True)
-    warped2, holes2, order2 = forward_warp(pair.left, pair.disparity * np.float32(SCALE), return_depth_order=True)
+    warped2, holes2, order2 = forward_warp(pair.left, disparity2, return_depth_order=True)
     start = time.perf_counter()
-    out1 = fill(pair.left, warped1, holes1, order1)
+    out1 = fill(pair.left, pair.disparity, warped1, holes1, order1)
     seconds = time.perf_counter() - start
-    out2 = fill(pair.left, warped2, holes2, order2)
+    out2 = fill(pair.left, disparity2, warped2, holes2, order2)
     height, width = holes1.shape
     c = compensation(order1, holes1)
     map_x = np.arange(width, dtype=np.float32)[None, :] - np.float32(SCALE - 1.0) * c
@@ -189,7 +193,7 @@ def tiny_diffusion_fill() -> Fill:
     inpainter = Mono2StereoInpainter(components, FillConfig(method="mono2stereo", steps=2), device="cpu")
     calls = {"n": 0}
 
-    def fill(left, warped, holes, order):
+    def fill(left, disparity, warped, holes, order):
         calls["n"] += 1
         return inpainter(left, warped, holes, new_shot=calls["n"] % 2 == 1)  # each measured pair is one shot
 

@@ -103,7 +103,7 @@ def main() -> None:
 
     def fill() -> None:
         warped, holes, order = state["warp"]
-        state["filled"] = fast_fill(warped, holes, order, left=image)  # as synthesize_view calls it
+        state["filled"] = fast_fill(warped, holes, order, left=image, disparity=disparity)  # as synthesize_view does
 
     warp_wall, warp_cpu = time_it(warp, args.repeats)
     fill_wall, fill_cpu = time_it(fill, args.repeats)

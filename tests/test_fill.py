@@ -278,3 +278,65 @@ def test_left_must_match_the_warped_view():
     order = np.zeros((4, 5), dtype=np.float32)
     with pytest.raises(ValueError, match="left"):
         fast_fill(warped, holes, order, left=np.zeros((4, 6, 3), dtype=np.uint8))
+
+
+BLUE, GREEN, RED, YELLOW, PURPLE = (0, 0, 200), (0, 200, 0), (200, 0, 0), (220, 220, 0), (160, 0, 160)
+
+
+def _row_scene(segments, height=6):
+    """A left view and its disparity from (columns, colour, disparity) segments, the same in every row."""
+    width = max(cols.stop for cols, _, _ in segments)
+    left = np.zeros((height, width, 3), dtype=np.uint8)
+    disparity = np.zeros((height, width), dtype=np.float32)
+    for cols, colour, d in segments:
+        left[:, cols] = colour
+        disparity[:, cols] = d
+    return left, disparity
+
+
+@pytest.mark.parametrize("with_disparity", [False, True])
+def test_layered_pixels_are_looked_past(with_disparity):
+    """A wide near surface (green, d 25) jumps over the far background (blue, d 2) left of it: three blue pixels
+    land right of it, beside the disocclusion whose real content is the red surface (d 10) that continues behind
+    the green one. Those blue pixels come and go as the depth changes; taken as the hole's side (blue is farther
+    than red) they would paint the whole hole blue. Looked past, the hole is red."""
+    left, disparity = _row_scene([(slice(0, 30), BLUE, 2.0), (slice(30, 50), GREEN, 25.0), (slice(50, 80), RED, 10.0)])
+    warped, holes, order = forward_warp(left, disparity, return_depth_order=True)
+    np.testing.assert_array_equal(warped[0, 25:28], [BLUE] * 3)  # the layered pixels, right of the green surface
+    assert holes[0, 28:40].all() and not holes[0, 27] and not holes[0, 40]
+    filled = fast_fill(warped, holes, order, left=left, disparity=disparity if with_disparity else None)
+    np.testing.assert_array_equal(filled[:, 28:40], np.broadcast_to(RED, (6, 12, 3)))
+    np.testing.assert_array_equal(filled[:, 25:27], warped[:, 25:27])  # the layered pixels themselves are kept
+
+
+def test_background_behind_the_occluder_is_read_even_where_the_warp_hides_it():
+    """Left view: a near surface (green, d 20), a 5-px background strip (yellow, d 4), a middle surface (purple,
+    d 12). In the right view purple covers the strip, yet what the hole beside green really hides is the strip's
+    surface, which continues behind green. With the disparity the fill reads it from the left view (yellow); from
+    the warped view alone it can only take purple. And when purple is a little farther (d 8) and the strip shows
+    again, both give yellow: with the disparity the hole does not change colour between the two frames."""
+    def scene(purple_d):
+        return _row_scene([(slice(0, 20), GREEN, 20.0), (slice(20, 40), GREEN, 20.0), (slice(40, 45), YELLOW, 4.0),
+                           (slice(45, 80), PURPLE, purple_d)])
+
+    for purple_d, strip_visible in ((12.0, False), (8.0, True)):
+        left, disparity = scene(purple_d)
+        warped, holes, order = forward_warp(left, disparity, return_depth_order=True)
+        assert (warped[0] == YELLOW).all(axis=1).any() == strip_visible
+        run = np.flatnonzero(holes[0, :40])
+        with_disparity = fast_fill(warped, holes, order, left=left, disparity=disparity, vertical_smooth=1)
+        np.testing.assert_array_equal(with_disparity[0, run[1:-1]], np.broadcast_to(YELLOW, (len(run) - 2, 3)))
+        warped_only = fast_fill(warped, holes, order, left=left, vertical_smooth=1)[0, run[1:-1]]
+        assert (warped_only == (YELLOW if strip_visible else PURPLE)).all()
+
+
+def test_disparity_needs_left_and_must_match():
+    warped = np.zeros((4, 5, 3), dtype=np.uint8)
+    holes = np.zeros((4, 5), dtype=bool)
+    order = np.zeros((4, 5), dtype=np.float32)
+    with pytest.raises(ValueError, match="disparity must be .* without left"):
+        fast_fill(warped, holes, order, disparity=order)
+    with pytest.raises(ValueError, match="disparity must be"):
+        fast_fill(warped, holes, order, left=warped, disparity=order[:, :4])
+    with pytest.raises(ValueError, match="disparity must be"):
+        fast_fill(warped, holes, order, left=warped, disparity=order.astype(np.int32))

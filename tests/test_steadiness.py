@@ -50,11 +50,11 @@ def test_densified_disparity_is_the_warp_tests_one(bench, motorcycle):
 def test_fast_fill_is_steadier_than_iw3_and_keeps_its_quality(bench, motorcycle):
     m = bench.measure(motorcycle, bench.fast)
     iw3_steady, _, _, iw3_hole_psnr, iw3_full_psnr = bench.IW3_FIGURES["motorcycle"]
-    # Measured: steadiness 2.36 in the union holes (iw3 forward_fill 3.13, the previous mirrored fill 3.90),
-    # 1.76 in our own holes; hole PSNR 16.94 dB (iw3 14.63); full PSNR 23.80 dB (iw3 22.19).
+    # Measured: steadiness 1.99 in the union holes (iw3 forward_fill 3.13, the first mirrored fill 3.90),
+    # 1.29 in our own holes; hole PSNR 16.96 dB (iw3 14.63); full PSNR 23.82 dB (iw3 22.19).
     assert m["steady_in"] <= 3.1 < iw3_steady
-    assert m["steady_in"] == pytest.approx(2.36, abs=0.05)
-    assert m["steady_ours"] == pytest.approx(1.76, abs=0.05)
+    assert m["steady_in"] == pytest.approx(1.99, abs=0.05)
+    assert m["steady_ours"] == pytest.approx(1.29, abs=0.05)
     assert m["hole_psnr"] >= 16.5 > iw3_hole_psnr
     assert m["full_psnr"] >= 23.8 > iw3_full_psnr
     assert 0.8 <= m["steady_out"] <= 1.1  # outside the holes the figure measures the warp itself
@@ -82,7 +82,7 @@ def test_a_fill_that_moves_with_the_depth_is_scored_as_unsteady(bench, motorcycl
     # A fill whose colours follow the absolute column (not the geometry): every hole pixel takes the left view's
     # pixel at its own column. Under d -> 1.02 d the compensation shifts it, so the measure must see it change
     # more than the fast fill (sanity check of the measure itself).
-    def by_column(left, warped, holes, order):
+    def by_column(left, disparity, warped, holes, order):
         return np.where(holes[..., None], left, warped).astype(np.uint8)
 
     moving = bench.measure(motorcycle, by_column)
@@ -95,13 +95,12 @@ def test_aloe_steadiness_and_quality(bench):
     pair = bench.aloe(ALOE_DIR)
     assert pair.iw3_holes is not None and pair.iw3_holes.shape == pair.disparity.shape
     m = bench.measure(pair, bench.fast)
-    _, _, _, iw3_hole_psnr, iw3_full_psnr = bench.IW3_FIGURES["aloe"]
-    # Measured: steadiness 0.52 in the union holes, 0.43 in our own holes (iw3 forward_fill 0.34 / 0.14; the
-    # target 0.4 is not reached, see benchmarks/bench_steadiness.py); hole PSNR 18.43 dB (iw3 16.35); full PSNR
-    # 24.68 dB (iw3 23.10).
-    assert m["steady_in"] == pytest.approx(0.52, abs=0.03)
-    assert m["steady_ours"] == pytest.approx(0.43, abs=0.03)
-    assert m["steady_in"] <= 0.6
+    iw3_steady, _, _, iw3_hole_psnr, iw3_full_psnr = bench.IW3_FIGURES["aloe"]
+    # Measured: steadiness 0.33 in the union holes, 0.20 in our own holes (iw3 forward_fill 0.34 / 0.14); hole
+    # PSNR 18.57 dB (iw3 16.35); full PSNR 24.79 dB (iw3 23.10).
+    assert m["steady_in"] == pytest.approx(0.33, abs=0.03)
+    assert m["steady_ours"] == pytest.approx(0.20, abs=0.03)
+    assert m["steady_in"] <= 0.4 and m["steady_in"] < iw3_steady
     assert m["hole_psnr"] >= 17.9 > iw3_hole_psnr
     assert m["full_psnr"] >= 24.5 > iw3_full_psnr
     assert 0.6 <= m["steady_out"] <= 0.9

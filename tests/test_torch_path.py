@@ -41,9 +41,21 @@ def _t(*arrays):
     return [torch.from_numpy(np.ascontiguousarray(a))[None] for a in arrays]
 
 
-@pytest.mark.parametrize("with_left", [True, False])
+def _reads(reads, image, disparity):
+    """The optional fill inputs: none, the left view, or the left view and its disparity."""
+    return {"left": image if reads != "warped" else None, "disparity": disparity if reads == "disparity" else None}
+
+
+def _t_reads(kwargs):
+    return {k: None if v is None else _t(v)[0] for k, v in kwargs.items()}
+
+
+READS = ["warped", "left", "disparity"]
+
+
+@pytest.mark.parametrize("reads", READS)
 @pytest.mark.parametrize("scene", ["synthetic", "motorcycle"])
-def test_warp_and_fast_fill_equal_numpy(scene, with_left, motorcycle):
+def test_warp_and_fast_fill_equal_numpy(scene, reads, motorcycle):
     image, disparity = _scene() if scene == "synthetic" else motorcycle
     warped, holes, depth = forward_warp(image, disparity, return_depth_order=True)  # numba kernel on the CPU
     t_warped, t_holes, t_depth = warp_batch(*_t(image, disparity))
@@ -51,14 +63,17 @@ def test_warp_and_fast_fill_equal_numpy(scene, with_left, motorcycle):
     np.testing.assert_array_equal(t_holes[0].numpy(), holes)
     np.testing.assert_array_equal(t_warped[0].numpy(), warped)
     np.testing.assert_array_equal(t_depth[0].numpy(), depth)
-    left = image if with_left else None
-    filled = fast_fill(warped, holes, depth, left=left)
-    t_left = _t(image)[0] if with_left else None
-    t_filled = fast_fill_batch(*_t(warped, holes, depth), left=t_left)[0].numpy()
+    kwargs = _reads(reads, image, disparity)
+    filled = fast_fill(warped, holes, depth, **kwargs)
+    t_filled = fast_fill_batch(*_t(warped, holes, depth), **_t_reads(kwargs))[0].numpy()
     assert np.abs(t_filled.astype(int) - filled).max() <= 1
     assert (t_filled != warped)[holes].any()  # the holes were filled, not left black
-    # the left view changes the fill: reading it is a real input of the port, not ignored
-    other = fast_fill(warped, holes, depth, left=None if with_left else image)
+    if scene == "synthetic" and reads == "disparity":
+        return  # one flat background behind a square: the disparity reads the columns the left view alone gives
+    # each optional input changes the fill: reading it is a real input of the port, not ignored
+    fewer = {"warped": _reads("left", image, disparity), "left": _reads("warped", image, disparity),
+             "disparity": _reads("left", image, disparity)}[reads]
+    other = fast_fill(warped, holes, depth, **fewer)
     assert np.abs(other.astype(int) - filled).max() > 1
 
 
@@ -79,13 +94,12 @@ def test_warp_batch_joins_with_the_warp_default_threshold():
 @pytest.mark.parametrize("options", [{"edge_erosion": 2}, {"edge_erosion": 0, "background_margin": 0},
                                      {"window": 1}, {"window": 9, "background_margin": 3},
                                      {"vertical_smooth": 1}, {"vertical_smooth": 5, "same_surface_px": 1.0}])
-@pytest.mark.parametrize("with_left", [True, False])
-def test_fast_fill_options_equal_numpy(options, with_left, motorcycle):
-    image = motorcycle[0]
+@pytest.mark.parametrize("reads", READS)
+def test_fast_fill_options_equal_numpy(options, reads, motorcycle):
     warped, holes, depth = forward_warp(*motorcycle, return_depth_order=True)
-    expected = fast_fill(warped, holes, depth, left=image if with_left else None, **options)
-    t_left = _t(image)[0] if with_left else None
-    got = fast_fill_batch(*_t(warped, holes, depth), left=t_left, **options)[0].numpy()
+    kwargs = _reads(reads, *motorcycle)
+    expected = fast_fill(warped, holes, depth, **kwargs, **options)
+    got = fast_fill_batch(*_t(warped, holes, depth), **_t_reads(kwargs), **options)[0].numpy()
     assert np.abs(got.astype(int) - expected).max() <= 1
 
 
@@ -95,25 +109,28 @@ def test_fast_fill_batch_keeps_frames_apart_and_inpaints_empty_rows():
     frames = [forward_warp(*scene, return_depth_order=True) for scene in scenes]
     warped, holes, depth = (np.stack(x) for x in zip(*frames, strict=True))
     lefts = np.stack([scene[0] for scene in scenes])
+    disparities = np.stack([scene[1] for scene in scenes])
     holes[1, 5] = True  # an empty row in the middle frame
     warped[1, 5] = 0
-    for left in (None, lefts):
-        t_left = None if left is None else torch.from_numpy(left)
-        got = fast_fill_batch(*(torch.from_numpy(x) for x in (warped, holes, depth)), left=t_left).numpy()
+    for reads in READS:
+        kwargs = _reads(reads, lefts, disparities)
+        got = fast_fill_batch(*(torch.from_numpy(x) for x in (warped, holes, depth)),
+                              **{k: None if v is None else torch.from_numpy(v) for k, v in kwargs.items()}).numpy()
         for i in range(3):
-            expected = fast_fill(warped[i], holes[i], depth[i], left=None if left is None else left[i])
+            expected = fast_fill(warped[i], holes[i], depth[i], **{k: None if v is None else v[i]
+                                                                   for k, v in kwargs.items()})
             assert np.abs(got[i].astype(int) - expected).max() <= 1
         assert got[1, 5].any()
 
 
 @pytest.mark.parametrize("scene", ["synthetic", "motorcycle"])
 def test_torch_fast_filler_equals_synthesize_view(scene, motorcycle):
-    """The torch path's "fast" filler is wired as synthesize_view's: fed the left views (exact-column colours)."""
+    """The torch path's "fast" filler is wired as synthesize_view's: fed the left views and their disparity."""
     image, disparity = _scene() if scene == "synthetic" else motorcycle
     expected, holes = synthesize_view(image, disparity, "fast")
     left, t_disparity = _t(image, disparity)
     warped, t_holes, depth = warp_batch(left, t_disparity)
-    got = batch_filler("fast")(left, warped, t_holes, depth, [False])[0].numpy()
+    got = batch_filler("fast")(left, t_disparity, warped, t_holes, depth, [False])[0].numpy()
     assert holes.mean() > 0.01
     assert np.abs(got.astype(int) - expected).max() <= 1
 
@@ -127,6 +144,10 @@ def test_fast_fill_batch_rejects_bad_input():
         fast_fill_batch(image, holes, depth, left=torch.zeros(1, 4, 5, 3, dtype=torch.uint8))
     with pytest.raises(ValueError, match="window must be"):
         fast_fill_batch(image, holes, depth, window=0)
+    with pytest.raises(ValueError, match="disparity must be .* without left"):
+        fast_fill_batch(image, holes, depth, disparity=depth)
+    with pytest.raises(ValueError, match="disparity must be"):
+        fast_fill_batch(image, holes, depth, left=image, disparity=depth[:, :3])
 
 
 @pytest.mark.parametrize("mode", ["prior", "divergence"])

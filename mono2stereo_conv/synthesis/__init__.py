@@ -88,7 +88,7 @@ def synthesize_view(left: np.ndarray, disparity: np.ndarray, fill: str | Filler 
         if fill == "none":
             return warped, holes
         if fill == "fast":
-            return fast_fill(warped, holes, depth_order, left=left), holes
+            return fast_fill(warped, holes, depth_order, left=left, disparity=disparity), holes
         if fill == "mono2stereo":
             fill = default_inpainter()
         else:

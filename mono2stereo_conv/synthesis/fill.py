@@ -5,7 +5,10 @@ So a hole must take its colour from the FAR side of the row, never from the fore
 built to stay put when the depth changes a little from frame to frame (``benchmarks/bench_steadiness.py``):
 every choice is either stable (which side is farther) or a continuous function of the geometry.
 
-1. The holes are cut into horizontal runs; each run's neighbours are the valid pixels just left and right of it.
+1. The holes are cut into horizontal runs; each run's neighbours are the valid pixels just left and right of it,
+   except that a *layered* left neighbour (a pixel whose source column lies left of one already placed before
+   it: a surface a nearer one was carried past, which comes and goes as the depth changes) is looked past to the
+   surface that hides the hole's background (:func:`_occluders`).
 2. The side whose warped disparity is smaller (farther) wins; when both sides lie on the same surface (a crack,
    not a disocclusion) the two are blended linearly. Between the two the run mixes both colours with a weight
    that ramps with the sides' disparity difference over ``SURFACE_RAMP_PX`` around ``same_surface_px``, so the
@@ -16,8 +19,11 @@ every choice is either stable (which side is farther) or a continuous function o
    (source column = right column + warped disparity), and read from the left view itself when it is given
    (else by linear interpolation between the warped samples of that surface). So the colour does not depend
    on where the warp's pixel grid happens to cut the background (a copy of the edge pixel does: it moves by up
-   to half a pixel of texture when the depth changes), a row-constant colour does not move when the hole shifts sideways, and a median ignores a thin
-   structure beside the silhouette instead of copying it into the hole.
+   to half a pixel of texture when the depth changes), a row-constant colour does not move when the hole shifts
+   sideways, and a median ignores a thin structure beside the silhouette instead of copying it into the hole.
+   Given the left view's disparity too, a disocclusion behind a nearer left side reads the background the left
+   view shows just past that occluder's silhouette (:func:`_colours_behind`): the surface the hole really hides,
+   even in the frames where a nearer surface on the right covers all of it in the warped view.
 4. ``edge_erosion`` background pixels bordering a disocclusion are given the run's colour too (in the share of
    the ramp's weight): the silhouette pixel is a mix of foreground and background, and left alone it draws a
    dark (or light) seam along the fill.
@@ -27,8 +33,8 @@ every choice is either stable (which side is farther) or a continuous function o
 
 Views are uint8 or uint16 RGB (high bit depth: 0..65535); the fill keeps the dtype and rounds to it.
 
-All work is per hole run or per hole pixel (vectorised numpy), so the cost grows with the hole area, not the
-frame (``benchmarks/bench_warp.py``).
+All work is per hole run or per hole pixel (vectorised numpy), except one sliding maximum over the frame that
+finds the layered pixels, so the cost grows mostly with the hole area (``benchmarks/bench_warp.py``).
 """
 
 from __future__ import annotations
@@ -44,6 +50,8 @@ DEFAULT_SAME_SURFACE_PX = 3.0
 DEFAULT_INPAINT_RADIUS = 3
 SURFACE_RAMP_PX = 4.0  # width of the crack -> disocclusion ramp around same_surface_px
 JOIN_PX = 2.0  # neighbouring warped pixels whose disparities differ by at most this are one surface
+LAYERED_PX = 0.5  # a warped pixel whose source column is this far left of the row's running maximum is layered
+BEHIND_SEARCH_PX = 4  # the background plateau behind an occluder is looked for this many columns past its silhouette
 _MAX_VALUE = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}  # the view dtypes and their largest value
 
 
@@ -72,15 +80,66 @@ def _hole_runs(holes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return rows[0::2], cols[0::2], cols[1::2]
 
 
+def _layered(holes: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """(R, W) bool for the rows given: valid warped pixels whose left-view source column (column + warped
+    disparity) lies more than ``LAYERED_PX`` left of the largest source column already placed to their left in
+    the row. Such a pixel came from behind a surface that the warp carried past it, e.g. far background that a wide
+    slanted leaf jumped over; it shows only because the z-buffer knows nothing of what hides it."""
+    width = holes.shape[1]
+    source = depth + np.arange(width, dtype=np.float32)[None, :]
+    source[holes] = -np.inf
+    before = np.full_like(source, -np.inf)
+    before[:, 1:] = np.maximum.accumulate(source, axis=1)[:, :-1]
+    return ~holes & (source < before - np.float32(LAYERED_PX))
+
+
+def _layered_at(holes: np.ndarray, depth: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """:func:`_layered` at the pixels (rows, cols) only. A pixel x' can lie right of x in the left view only when
+    x - x' < d' - d, so the columns within the frame's disparity range before each pixel are all that is read."""
+    width = holes.shape[1]
+    reach = min(int(np.ceil(float(depth.max()) - float(depth.min()))) + 1, width)
+    before = cols[:, None] - np.arange(1, reach + 1)[None, :]
+    safe = np.clip(before, 0, width - 1)
+    y = rows[:, None]
+    source = np.where(holes[y, safe] | (before < 0), -np.inf, safe.astype(np.float32) + depth[y, safe])
+    own = cols.astype(np.float32) + depth[rows, cols]
+    return ~holes[rows, cols] & (own < source.max(axis=1, initial=-np.inf) - np.float32(LAYERED_PX))
+
+
+def _occluders(holes: np.ndarray, depth: np.ndarray, rows: np.ndarray, left: np.ndarray, depth_right: np.ndarray,
+               candidate: np.ndarray) -> np.ndarray:
+    """Per run, the column of the surface that hides its background: the left neighbour or, for a ``candidate``
+    (two-sided) run whose left neighbour is layered, the nearest non-layered valid pixel left of it when that one
+    is nearer than the run's right side."""
+    occluder = left.copy()
+    check = np.flatnonzero(candidate)
+    need = check[_layered_at(holes, depth, rows[check], left[check])]
+    if len(need):  # few runs: the layered pixels of their rows only
+        unique_rows, row_of = np.unique(rows[need], return_inverse=True)
+        solid = ~holes[unique_rows] & ~_layered(holes[unique_rows], depth[unique_rows])
+        cols = np.arange(holes.shape[1])[None, :]
+        solid_left = np.maximum.accumulate(np.where(solid, cols, -1), axis=1)[row_of, left[need]]
+        past = (solid_left >= 0) & (depth[rows[need], np.maximum(solid_left, 0)] > depth_right[need])
+        occluder[need[past]] = solid_left[past]
+    return occluder
+
+
 def _classify_runs(holes: np.ndarray, depth: np.ndarray, same_surface_px: float) -> dict[str, np.ndarray]:
     """Per hole run: row, start, end (exclusive), the far side's edge column and direction (-1 / +1 away from the
-    hole; column -1 when neither side qualifies), and ``far_weight`` in [0, 1]: how much of the far-side colour the
-    run takes instead of the blend of both sides (``both``: the run has a valid pixel on either side).
+    hole; column -1 when neither side qualifies), ``far_weight`` in [0, 1]: how much of the far-side colour the run
+    takes instead of the blend of both sides (``both``: the run has a valid pixel on either side), and
+    ``occluder``: the column of the left-side surface that hides the hole's background in the left view.
 
     The weight is a ramp in the two sides' disparity difference, 0 up to ``same_surface_px - SURFACE_RAMP_PX / 2``
     (one surface: a crack, blended) and 1 from ``same_surface_px + SURFACE_RAMP_PX / 2`` on (a disocclusion). A hard
     switch would flip the colour of a whole run when the difference crosses the threshold from one frame to the
-    next; the ramp makes the colour continuous in the disparity. Single-sided runs (the border) take weight 1."""
+    next; the ramp makes the colour continuous in the disparity. Single-sided runs (the border) take weight 1.
+
+    A layered left neighbour (:func:`_layered`) is looked past: the occluder is then the nearest non-layered pixel
+    to its left, when that one is nearer than the right side. A layered pixel is a surface that a nearer one was
+    carried past; it appears and vanishes from one frame to the next as the depth changes, and taken as the run's
+    side it changes the whole run's colour with it (to the far background, when it is farther than the right).
+    The layered pixel itself is kept: a thin object in front really is seen through."""
     width = holes.shape[1]
     rows, start, end = _hole_runs(holes)
     left_col, right_col = start - 1, end
@@ -88,13 +147,15 @@ def _classify_runs(holes: np.ndarray, depth: np.ndarray, same_surface_px: float)
     left_safe, right_safe = np.clip(left_col, 0, width - 1), np.clip(right_col, 0, width - 1)
     depth_left, depth_right = depth[rows, left_safe], depth[rows, right_safe]
     both = have_left & have_right
+    occluder = _occluders(holes, depth, rows, left_safe, depth_right, both)
+    depth_left = depth[rows, occluder]
     ramp = np.clip((np.abs(depth_left - depth_right) - same_surface_px) / SURFACE_RAMP_PX + 0.5, 0.0, 1.0)
     far_weight = np.where(both, ramp, np.where(have_left | have_right, 1.0, 0.0)).astype(np.float32)
     take_left = (have_left & ~have_right) | (both & (depth_left < depth_right))
     take_right = (have_right & ~have_left) | (both & (depth_right <= depth_left))
     return {"rows": rows, "start": start, "end": end, "left": left_safe, "right": right_safe, "both": both,
             "far_col": np.where(take_left, left_safe, np.where(take_right, right_safe, -1)),
-            "step": np.where(take_left, -1, 1), "far_weight": far_weight}
+            "step": np.where(take_left, -1, 1), "far_weight": far_weight, "occluder": occluder}
 
 
 def _far_side_colours(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, rows: np.ndarray,
@@ -146,6 +207,42 @@ def _far_side_colours(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, r
     return result
 
 
+def _colours_behind(left: np.ndarray, disparity: np.ndarray, depth: np.ndarray, rows: np.ndarray,
+                    occluder: np.ndarray, margin: int, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) float32 colour and (N,) bool ``found`` per disocclusion run: the median of the left view's background
+    just past its occluder's silhouette, on the surface that starts there.
+
+    The occluder's pixel shows left-view column s = column + warped disparity, its silhouette. The hidden
+    background is the surface the left view shows right of it: the first column within ``BEHIND_SEARCH_PX`` past
+    s whose disparity is ``JOIN_PX`` below the occluder's and joined to the next column (a plateau, past any ramp
+    of mixed edge pixels). From there ``margin`` columns are skipped and up to ``window`` read while the surface
+    goes on (steps <= ``JOIN_PX``); a strip narrower than the margin gives its first column. Read here, the colour
+    does not depend on how much of that surface survives the warp: a background strip between the occluder and a
+    nearer surface still gives the hole its colour in the frames where the nearer surface covers it entirely.
+    """
+    width = left.shape[1]
+    y = rows[:, None]
+    d_occ = depth[rows, occluder]
+    first = np.floor(occluder + d_occ.astype(np.float64)).astype(np.int64)[:, None]
+    candidates = first + np.arange(1, BEHIND_SEARCH_PX + 1)[None, :]
+    here = disparity[y, np.clip(candidates, 0, width - 1)]
+    after = disparity[y, np.clip(candidates + 1, 0, width - 1)]
+    plateau = ((candidates >= 0) & (candidates < width) & (here <= d_occ[:, None] - JOIN_PX)
+               & (np.abs(after - here) <= JOIN_PX))
+    found = plateau.any(axis=1)
+    base = candidates[np.arange(len(rows)), np.argmax(plateau, axis=1)]
+    cols = base[:, None] + np.arange(margin + window)[None, :]
+    safe = np.clip(cols, 0, width - 1)
+    surface = disparity[y, safe]
+    joined = np.ones(cols.shape, dtype=bool)
+    joined[:, 1:] = np.abs(surface[:, 1:] - surface[:, :-1]) <= JOIN_PX
+    use = np.logical_and.accumulate((cols < width) & joined, axis=1)
+    use[:, :margin] = False
+    use[~use.any(axis=1), 0] = True
+    values = np.where(use[..., None], left[y, safe].astype(np.float32), np.nan)
+    return np.nanmedian(values, axis=1).astype(np.float32), found
+
+
 def _run_pixels(start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per hole pixel (row-major order): the index of its run and its column."""
     lengths = end - start
@@ -154,8 +251,9 @@ def _run_pixels(start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndar
     return run_of, start[run_of] + offset
 
 
-def _fill_runs(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, left: np.ndarray | None, margin: int,
-               window: int, erosion: int, same_surface_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _fill_runs(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, left: np.ndarray | None,
+               disparity: np.ndarray | None, margin: int, window: int, erosion: int,
+               same_surface_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Row-wise fill of every hole run. Returns per filled pixel ``ys``, ``xs``, ``colours`` (K, 3) float32, and
     the (row, column) pairs of hole pixels no row could fill (stacked, (2, M))."""
     width = holes.shape[1]
@@ -168,6 +266,13 @@ def _fill_runs(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, left: np
     if far.any():
         run_colour[far] = _far_side_colours(image, holes, depth, runs["rows"][far], runs["far_col"][far],
                                             runs["step"][far], margin, window, left)
+    if disparity is not None:  # a disocclusion behind a nearer left side: the background past its silhouette
+        behind = np.flatnonzero(far & runs["both"]
+                                & (depth[runs["rows"], runs["occluder"]] > depth[runs["rows"], runs["right"]]))
+        if len(behind):
+            colour, found = _colours_behind(left, disparity, depth, runs["rows"][behind], runs["occluder"][behind],
+                                            margin, window)
+            run_colour[behind[found]] = colour[found]
     pixel_weight = weight[run_of][:, None]
     colours = run_colour[run_of] * pixel_weight
     blend = runs["both"][run_of] & (pixel_weight[:, 0] < 1)
@@ -237,7 +342,8 @@ def _to_dtype(values: np.ndarray, dtype: np.dtype) -> np.ndarray:
 
 
 def fast_fill(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray, *, left: np.ndarray | None = None,
-              background_margin: int = DEFAULT_BACKGROUND_MARGIN, window: int = DEFAULT_WINDOW,
+              disparity: np.ndarray | None = None, background_margin: int = DEFAULT_BACKGROUND_MARGIN,
+              window: int = DEFAULT_WINDOW,
               edge_erosion: int = DEFAULT_EDGE_EROSION, vertical_smooth: int = DEFAULT_VERTICAL_SMOOTH,
               same_surface_px: float = DEFAULT_SAME_SURFACE_PX,
               inpaint_radius: int = DEFAULT_INPAINT_RADIUS) -> np.ndarray:
@@ -251,6 +357,9 @@ def fast_fill(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray, *,
         left: the (H, W, 3) view the warp was made from (optional; ``warped``'s dtype). Given, the background colours are
             read from its pixels at the exact source columns (steadier from frame to frame); without it they are
             interpolated between the warped samples.
+        disparity: the (H, W) float pixel disparity of ``left`` that the warp was given (optional; needs ``left``).
+            Given, a disocclusion behind a nearer surface takes the colour of the background the left view shows
+            just past that surface's silhouette, however much of it the warp kept (steadier again).
         background_margin: the first background column read, counted in the left view from the silhouette pixel
             (0 reads the silhouette pixel itself, 1 skips it).
         window: how many background columns (from ``background_margin`` on) the run's median colour is taken over.
@@ -268,6 +377,12 @@ def fast_fill(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray, *,
                              or left.dtype != warped.dtype):
         raise ValueError(f"left must be the (H, W, 3) view the warp was made from, matching warped "
                          f"{warped.shape} {warped.dtype}, got {getattr(left, 'shape', None)} {getattr(left, 'dtype', None)}")
+    if disparity is not None and (left is None or not isinstance(disparity, np.ndarray)
+                                  or disparity.shape != warped.shape[:2]
+                                  or not np.issubdtype(disparity.dtype, np.floating)):
+        raise ValueError(f"disparity must be the (H, W) float disparity of left (which must be given too), matching "
+                         f"warped {warped.shape[:2]}, got {getattr(disparity, 'shape', None)} "
+                         f"{getattr(disparity, 'dtype', None)}{' without left' if left is None else ''}")
     for name, value in (("background_margin", background_margin), ("edge_erosion", edge_erosion)):
         if not 0 <= value <= 8:
             raise ValueError(f"{name} must be in [0, 8] pixels, got {value}")
@@ -278,7 +393,8 @@ def fast_fill(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray, *,
     result = warped.copy()
     if not holes.any():
         return result
-    fy, fx, colours, remainder = _fill_runs(warped, holes, depth_order.astype(np.float32, copy=False), left,
+    surface = None if disparity is None else disparity.astype(np.float32, copy=False)
+    fy, fx, colours, remainder = _fill_runs(warped, holes, depth_order.astype(np.float32, copy=False), left, surface,
                                             background_margin, window, edge_erosion, same_surface_px)
     result[fy, fx] = _to_dtype(colours, result.dtype)
     if vertical_smooth > 1 and len(fy):

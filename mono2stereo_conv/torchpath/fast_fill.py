@@ -7,9 +7,12 @@ so that on the CPU the result equals the numpy fill (bit for bit on the test sce
 of it. The batch is handled as one stack of B·H rows: hole runs
 never cross a row, and the vertical smoothing is kept inside each frame.
 
-Stages, as in the numpy fill: hole runs -> far side and crack/disocclusion ramp weight per run -> one colour per
-far-side run (median over ``window`` left-view columns beyond the silhouette, read from ``left`` at exact source
-columns when given) -> blend of both sides for the crack share -> ``edge_erosion`` rim -> vertical smoothing.
+Stages, as in the numpy fill: hole runs -> occluder (a layered left neighbour looked past), far side and
+crack/disocclusion ramp weight per run -> one colour per far-side run (median over ``window`` left-view columns
+beyond the silhouette, read from ``left`` at exact source columns when given; with ``disparity`` too, past the
+occluder's silhouette) -> blend of both sides for the crack share -> ``edge_erosion`` rim -> vertical smoothing.
+The layered pixels are found with one ``cummax`` over whole rows (the numpy fill reads only the columns within the
+disparity range before each run; a maximum is exact, so both give the same pixels).
 
 Only the last resort of the numpy fill, ``cv2.inpaint`` (Telea) on pixels no row can fill (a row that is all hole),
 has no torch version: those frames' bounding boxes go to the CPU and back, which happens only when a whole row of
@@ -32,7 +35,9 @@ from ..synthesis.fill import (
     DEFAULT_SAME_SURFACE_PX,
     DEFAULT_VERTICAL_SMOOTH,
     DEFAULT_WINDOW,
+    BEHIND_SEARCH_PX,
     JOIN_PX,
+    LAYERED_PX,
     SURFACE_RAMP_PX,
 )
 
@@ -52,8 +57,18 @@ def _hole_runs(holes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
     return rows[0::2], cols[0::2], cols[1::2]
 
 
+def _layered(holes: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """(R, W) bool: valid pixels whose source column lies left of the running maximum (``synthesis.fill._layered``)."""
+    width = holes.shape[1]
+    cols = torch.arange(width, dtype=torch.float32, device=holes.device)[None, :]
+    source = torch.where(holes, torch.full_like(depth, float("-inf")), cols + depth)
+    before = torch.full_like(source, float("-inf"))
+    before[:, 1:] = torch.cummax(source, dim=1).values[:, :-1]
+    return ~holes & (source < before - LAYERED_PX)
+
+
 def _classify_runs(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: float) -> dict[str, torch.Tensor]:
-    """Per hole run of (R, W) rows: row, start, end, both sides' columns, far side and ramp weight
+    """Per hole run of (R, W) rows: row, start, end, both sides' columns, far side, ramp weight and occluder
     (see ``synthesis.fill._classify_runs``)."""
     width = holes.shape[1]
     rows, start, end = _hole_runs(holes)
@@ -62,6 +77,14 @@ def _classify_runs(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: fl
     left_safe, right_safe = left_col.clamp(0, width - 1), right_col.clamp(0, width - 1)
     depth_left, depth_right = depth[rows, left_safe], depth[rows, right_safe]
     both = have_left & have_right
+    cols = torch.arange(width, device=holes.device)[None, :].expand(holes.shape[0], -1)
+    layered = _layered(holes, depth)
+    solid = torch.where(~holes & ~layered, cols, torch.full_like(cols, -1))
+    solid_left = torch.cummax(solid, dim=1).values[rows, left_safe]
+    occluder = solid_left.clamp(0, width - 1)
+    look_past = both & layered[rows, left_safe] & (solid_left >= 0) & (depth[rows, occluder] > depth_right)
+    occluder = torch.where(look_past, occluder, left_safe)
+    depth_left = torch.where(look_past, depth[rows, occluder], depth_left)
     ramp = (((depth_left - depth_right).abs() - same_surface_px) / SURFACE_RAMP_PX + 0.5).clamp(0.0, 1.0)
     one_side = (have_left | have_right).to(torch.float32)
     far_weight = torch.where(both, ramp, one_side)
@@ -70,7 +93,7 @@ def _classify_runs(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: fl
     far_col = torch.where(take_left, left_safe, torch.where(take_right, right_safe, torch.full_like(left_safe, -1)))
     step = torch.where(take_left, -1, 1)
     return {"rows": rows, "start": start, "end": end, "left": left_safe, "right": right_safe, "both": both,
-            "far_col": far_col, "step": step, "far_weight": far_weight}
+            "far_col": far_col, "step": step, "far_weight": far_weight, "occluder": occluder}
 
 
 def _median_known(values: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
@@ -127,6 +150,34 @@ def _far_side_colours(image: torch.Tensor, holes: torch.Tensor, depth: torch.Ten
     return result
 
 
+def _colours_behind(left: torch.Tensor, disparity: torch.Tensor, depth: torch.Tensor, rows: torch.Tensor,
+                    occluder: torch.Tensor, margin: int, window: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, 3) float32 colour and (N,) bool ``found`` per disocclusion run: the median of the left view's background
+    just past its occluder's silhouette (see ``synthesis.fill._colours_behind``)."""
+    width = left.shape[1]
+    device = left.device
+    y = rows[:, None]
+    d_occ = depth[rows, occluder]
+    wide = _wide(device)
+    first = torch.floor(occluder.to(wide) + d_occ.to(wide)).to(torch.int64)[:, None]
+    candidates = first + torch.arange(1, BEHIND_SEARCH_PX + 1, device=device)[None, :]
+    here = disparity[y, candidates.clamp(0, width - 1)]
+    after = disparity[y, (candidates + 1).clamp(0, width - 1)]
+    plateau = ((candidates >= 0) & (candidates < width) & (here <= d_occ[:, None] - JOIN_PX)
+               & ((after - here).abs() <= JOIN_PX))
+    found = plateau.any(dim=1)
+    base = candidates.gather(1, plateau.to(torch.int32).argmax(dim=1, keepdim=True))  # the first plateau column
+    cols = base + torch.arange(margin + window, device=device)[None, :]
+    safe = cols.clamp(0, width - 1)
+    surface = disparity[y, safe]
+    joined = torch.ones(cols.shape, dtype=torch.bool, device=device)
+    joined[:, 1:] = (surface[:, 1:] - surface[:, :-1]).abs() <= JOIN_PX
+    use = ((cols < width) & joined).to(torch.int32).cumprod(dim=1).bool()  # logical_and.accumulate
+    use[:, :margin] = False
+    use[~use.any(dim=1), 0] = True
+    return _median_known(left[y, safe].to(torch.float32), use), found
+
+
 def _run_pixels(start: torch.Tensor, end: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per hole pixel (row-major order): the index of its run and its column."""
     lengths = end - start
@@ -170,7 +221,7 @@ def _erosion_rim(image: torch.Tensor, holes: torch.Tensor, runs: dict[str, torch
 
 
 def _fill_runs(image: torch.Tensor, holes: torch.Tensor, depth: torch.Tensor, left: torch.Tensor | None,
-               margin: int, window: int, erosion: int, same_surface_px: float
+               disparity: torch.Tensor | None, margin: int, window: int, erosion: int, same_surface_px: float
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Row-wise fill of every hole run of (R, W) rows. Returns per filled pixel ``ys``, ``xs``, ``colours`` (K, 3)
     float32, and the rows and columns of the hole pixels no row could fill (see ``synthesis.fill._fill_runs``)."""
@@ -183,6 +234,12 @@ def _fill_runs(image: torch.Tensor, holes: torch.Tensor, depth: torch.Tensor, le
     if bool(far.any()):
         run_colour[far] = _far_side_colours(image, holes, depth, runs["rows"][far], runs["far_col"][far],
                                             runs["step"][far], margin, window, left)
+    if disparity is not None:  # a disocclusion behind a nearer left side: the background past its silhouette
+        rows, occluder = runs["rows"], runs["occluder"]
+        behind = torch.nonzero(far & runs["both"] & (depth[rows, occluder] > depth[rows, runs["right"]])).squeeze(1)
+        if len(behind):
+            colour, found = _colours_behind(left, disparity, depth, rows[behind], occluder[behind], margin, window)
+            run_colour[behind[found]] = colour[found]
     pixel_weight = weight[run_of][:, None]
     colours = run_colour[run_of] * pixel_weight
     blend = runs["both"][run_of] & (pixel_weight[:, 0] < 1)
@@ -268,6 +325,17 @@ def _check_inputs(warped: torch.Tensor, holes: torch.Tensor, depth_order: torch.
             raise ValueError(f"{name} is on {tensor.device}, warped on {warped.device}: they must share a device")
 
 
+def _check_disparity(disparity: torch.Tensor | None, warped: torch.Tensor, left: torch.Tensor | None) -> None:
+    if disparity is None:
+        return
+    if left is None or not isinstance(disparity, torch.Tensor) or disparity.shape != warped.shape[:3] \
+            or not disparity.is_floating_point() or disparity.device != warped.device:
+        raise ValueError(f"disparity must be the (B, H, W) float disparity of left (which must be given too) on "
+                         f"{warped.device}, matching warped, got {getattr(disparity, 'shape', None)} "
+                         f"{getattr(disparity, 'dtype', None)} {getattr(disparity, 'device', None)}"
+                         f"{' without left' if left is None else ''}")
+
+
 def _check_options(background_margin: int, window: int, edge_erosion: int, vertical_smooth: int) -> None:
     for name, value in (("background_margin", background_margin), ("edge_erosion", edge_erosion)):
         if not 0 <= value <= 8:
@@ -279,7 +347,8 @@ def _check_options(background_margin: int, window: int, edge_erosion: int, verti
 
 
 def fast_fill_batch(warped: torch.Tensor, holes: torch.Tensor, depth_order: torch.Tensor,
-                    left: torch.Tensor | None = None, *, background_margin: int = DEFAULT_BACKGROUND_MARGIN,
+                    left: torch.Tensor | None = None, *, disparity: torch.Tensor | None = None,
+                    background_margin: int = DEFAULT_BACKGROUND_MARGIN,
                     window: int = DEFAULT_WINDOW, edge_erosion: int = DEFAULT_EDGE_EROSION,
                     vertical_smooth: int = DEFAULT_VERTICAL_SMOOTH, same_surface_px: float = DEFAULT_SAME_SURFACE_PX,
                     inpaint_radius: int = DEFAULT_INPAINT_RADIUS) -> torch.Tensor:
@@ -291,22 +360,26 @@ def fast_fill_batch(warped: torch.Tensor, holes: torch.Tensor, depth_order: torc
         depth_order: (B, H, W) float warped disparity (larger = nearer) from the warp's z-buffer.
         left: the (B, H, W, 3) uint8 views the warp was made from (optional); given, the background colours are
             read from them at the exact source columns, as ``fast_fill(..., left=left)``.
+        disparity: the (B, H, W) float disparity of ``left`` the warp was given (optional; needs ``left``), as
+            ``fast_fill(..., disparity=disparity)``.
         The other arguments as in ``fast_fill``. All tensors on one device.
 
     Returns:
         (B, H, W, 3) uint8 filled views on the input's device.
     """
     _check_inputs(warped, holes, depth_order, left)
+    _check_disparity(disparity, warped, left)
     _check_options(background_margin, window, edge_erosion, vertical_smooth)
     batch, height, width, _ = warped.shape
     image = warped.reshape(batch * height, width, 3)
     mask = holes.reshape(batch * height, width)
     depth = depth_order.reshape(batch * height, width).to(torch.float32)
     source = None if left is None else left.reshape(batch * height, width, 3)
+    surface = None if disparity is None else disparity.reshape(batch * height, width).to(torch.float32)
     result = image.clone()
     if not bool(mask.any()):
         return result.view_as(warped)
-    fy, fx, colours, rest_y, rest_x = _fill_runs(image, mask, depth, source, background_margin, window,
+    fy, fx, colours, rest_y, rest_x = _fill_runs(image, mask, depth, source, surface, background_margin, window,
                                                  edge_erosion, same_surface_px)
     if edge_erosion > 0 and len(fy):
         keep = _last_of_duplicates(fy, fx, (batch * height, width))

@@ -148,17 +148,18 @@ def warp_batch(images: torch.Tensor, disparity: torch.Tensor, *, edge_threshold:
     return warped.round_().clamp_(0, 255).to(torch.uint8), holes, depth
 
 
-#: A batch filler: (left (B,H,W,3) uint8, warped, holes (B,H,W) bool, depth order (B,H,W) float32, new_shot flags)
-#: -> filled (B,H,W,3) uint8.
-BatchFiller = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, list[bool]], torch.Tensor]
+#: A batch filler: (left (B,H,W,3) uint8, its disparity (B,H,W) float32, warped, holes (B,H,W) bool, depth order
+#: (B,H,W) float32, new_shot flags) -> filled (B,H,W,3) uint8.
+BatchFiller = Callable[[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, list[bool]],
+                       torch.Tensor]
 
 
-def fast_batch_filler(left, warped, holes, depth, new_shot):  # noqa: ARG001 - the BatchFiller signature
-    # the views the warp was made from: far-side colours at exact source columns, as synthesize_view does
-    return fast_fill_batch(warped, holes, depth, left=left)
+def fast_batch_filler(left, disparity, warped, holes, depth, new_shot):  # noqa: ARG001 - the BatchFiller signature
+    # the views the warp was made from and their disparity: background colours read as synthesize_view does
+    return fast_fill_batch(warped, holes, depth, left=left, disparity=disparity)
 
 
-def no_fill(left, warped, holes, depth, new_shot):  # noqa: ARG001 - the BatchFiller signature
+def no_fill(left, disparity, warped, holes, depth, new_shot):  # noqa: ARG001 - the BatchFiller signature
     return warped
 
 
@@ -166,7 +167,7 @@ def frame_filler(filler: Callable[..., np.ndarray]) -> BatchFiller:
     """Adapt a numpy filler ``filler(left, warped, holes, *, new_shot) -> filled`` (e.g. the Mono2Stereo
     inpainter, which moves its own conditioning to its device) to a BatchFiller, frame by frame in order."""
 
-    def fill(left, warped, holes, depth, new_shot):  # noqa: ARG001 - the BatchFiller signature
+    def fill(left, disparity, warped, holes, depth, new_shot):  # noqa: ARG001 - the BatchFiller signature
         out = []
         for i, shot in enumerate(new_shot):
             result = filler(left[i].cpu().numpy(), warped[i].cpu().numpy(), holes[i].cpu().numpy(), new_shot=shot)
@@ -234,7 +235,7 @@ class TorchViewSynthesis:
 
     def _view(self, lefts: torch.Tensor, disparity: torch.Tensor, shots: list[bool]) -> torch.Tensor:
         warped, holes, depth = warp_batch(lefts, disparity)
-        return self.fill(lefts, warped, holes, depth, shots)
+        return self.fill(lefts, disparity, warped, holes, depth, shots)
 
 
 def _device_rgb(frame: Frame, device: torch.device) -> torch.Tensor:
