@@ -29,6 +29,23 @@ from ..util import replace_durably
 from .source_meta import Colour
 
 _RGB_FORMAT = {np.dtype(np.uint8): "rgb24", np.dtype(np.uint16): "rgb48le"}
+MAX_DTS_LAG_FRAMES = 32  # deeper than any encoder's frame reordering (x264 and x265 allow at most 16 B-frames)
+
+
+def repaired_dts(pts: int | None, dts: int | None, previous: int | None, max_lag: int | None) -> int | None:
+    """The packet's DTS, or a valid one in place of an impossible one (None: leave the packet as it is).
+
+    libx265 before its fix of August 2026 (x265 issue #781) computes the DTS of a stream flushed after fewer than
+    three frames from uninitialised memory: a segment of one or two frames (a film's last, or a short resumed one)
+    then fails to mux, at random (about one flush in thirty here). A DTS is impossible when it is after the
+    PTS, not after the stream's previous DTS, or more than ``max_lag`` ticks before the PTS; it is then the PTS
+    for a stream's first packet (no reordering yet) or the previous DTS + 1, when that is not after the PTS."""
+    if pts is None or dts is None:
+        return dts
+    if dts <= pts and (previous is None or dts > previous) and (max_lag is None or dts >= pts - max_lag):
+        return dts
+    candidate = pts if previous is None else previous + 1
+    return candidate if candidate <= pts else dts
 
 
 @dataclass(frozen=True)
@@ -107,6 +124,7 @@ class SegmentEncoder:
         self.frames = 0
         self._timestamps: list[tuple[int, int | None, int | None, int | None]] = []
         self._duration = round(1 / (settings.rate * settings.time_base)) if settings.rate else None
+        self._last_dts: dict[int, int] = {}
         try:
             self._out = av.open(str(self.tmp), "w", format="matroska")
         except (OSError, av.error.FFmpegError) as exc:
@@ -154,9 +172,13 @@ class SegmentEncoder:
         self.frames += 1
 
     def _mux(self, k: int, packets) -> None:
+        max_lag = MAX_DTS_LAG_FRAMES * self._duration if self._duration else None
         for packet in packets:
             if not packet.duration and self._duration:
                 packet.duration = self._duration  # the nominal frame length (the last frame's is otherwise lost)
+            packet.dts = repaired_dts(packet.pts, packet.dts, self._last_dts.get(k), max_lag)
+            if packet.dts is not None:
+                self._last_dts[k] = packet.dts
             # before mux rescales them to milliseconds
             self._timestamps.append((k, packet.pts, packet.dts, packet.duration))
             self._out.mux(packet)
