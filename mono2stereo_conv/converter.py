@@ -9,6 +9,7 @@ The path of one frame is :meth:`StereoConverter.process`, read top-down; the sta
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -120,12 +121,13 @@ class StereoConverter:
         return Mono2StereoInpainter.from_pretrained(weights_dir=self.config.depth.weights_dir, fill=fill,
                                                     device=str(device), dtype=low_precision_dtype(device))
 
-    def start(self, info: SourceInfo, *, resume_index: int = 0) -> None:
-        """Begin a video (at display index ``resume_index`` when resuming)."""
+    def start(self, info: SourceInfo, *, resume_index: int = 0, resume_time: Fraction | None = None) -> None:
+        """Begin a video (at display index ``resume_index`` when resuming; ``resume_time``: that frame's
+        presentation time in seconds, when known, so that a depth file can seek to it)."""
         self.load()
         self.depth_source.start(info)
         if resume_index:
-            self.depth_source.seek(resume_index)
+            self.depth_source.seek(resume_index, resume_time)
         self._info = info
 
     # -- processing ----------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import errno
+import itertools
 import logging
 import os
 import shutil
@@ -286,12 +287,15 @@ class _Conversion:
     def _encode(self, reader, plan: OutputPlan, manifest: Manifest) -> int:
         """Decode, convert, pack and encode every frame not yet in a finished segment; returns the frame total."""
         conv, out = self.converter, self.cfg.output
-        conv.start(reader.info, resume_index=manifest.next_index)
+        frames = self._frames(reader, manifest)
+        head = next(frames, None)  # its time lets a depth file seek to the resume point
+        conv.start(reader.info, resume_index=manifest.next_index, resume_time=head.exact_time if head else None)
+        frames = itertools.chain([head], frames) if head is not None else frames
         writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, len(manifest.segments),
                                manifest.add)
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
-            for item in conv.process(self._frames(reader, manifest), manifest.resume_state):
+            for item in conv.process(frames, manifest.resume_state):
                 yield item, conv.pictures(item, plan.layout, plan.encode)
 
         total, state = manifest.next_index, None

@@ -61,7 +61,7 @@ def render_frame(src: str | Path, config: ConvertConfig, at: float = 0.0, *, con
         if not frames:
             raise InputError(f"{src}: no frame decodes at {at:g} s")
         conv = converter or StereoConverter(config)
-        conv.start(reader.info, resume_index=index)
+        conv.start(reader.info, resume_index=index, resume_time=frames[0].exact_time)
         out = next(iter(conv.process(iter(frames))))
     finally:
         reader.close()

@@ -190,3 +190,43 @@ def test_unit_resources_follow_the_model_and_the_cpu_share():
     assert unit_resources(model, cluster_gpus=0) == {"num_cpus": 1, "num_gpus": 0}  # a CPU-only cluster
     with pytest.raises(ValueError, match="cpus_per_unit"):
         unit_resources(model, cluster_gpus=8, cpus_per_unit=0)
+
+
+def _as_depth_export(plain, src, path):
+    """The plain depth video ``plain`` rewritten as an ``m2s depth`` video stamped with ``src``'s frame times."""
+    from mono2stereo_conv.depth.base import DisparityFrame
+    from mono2stereo_conv.depth.export import DepthWriter
+    from mono2stereo_conv.depth.file_source import FileDepthSource
+
+    with open_input(src) as reader:
+        frames = list(reader.frames())
+    source = FileDepthSource(plain)
+    source.seek(0)
+    maps = source.predict([f.rgb for f in frames], [f.index for f in frames])
+    with DepthWriter(path, metric=False, source="plain", time_base=frames[0].time_base, rate=None) as writer:
+        for f, m in zip(frames, maps, strict=True):
+            writer.write(DisparityFrame(m.disparity, metric=False), f.pts)
+    return path
+
+
+def test_units_seek_an_m2s_depth_video_and_give_the_single_run(tmp_path, monkeypatch):
+    """Each unit after the first seeks the depth video to its first frame's time (no decode from the start)."""
+    from mono2stereo_conv.depth.file_source import FileDepthSource
+
+    src, plain = shots_clip(tmp_path / "film", 24, (9,), audio=False)
+    cfg = lossless_config(_as_depth_export(plain, src, tmp_path / "film_m2s_depth.mkv"))
+    methods, real_seek = [], FileDepthSource.seek
+
+    def seek(self, index, time=None):
+        real_seek(self, index, time)
+        methods.append((index, self.resume_method))
+
+    monkeypatch.setattr(FileDepthSource, "seek", seek)
+    assert convert_file(src, tmp_path / "single" / "film.mkv", cfg, progress=False).status == "ok"
+    out = tmp_path / "multi" / "film.mkv"
+    report = ClusterDriver(FakeRay(), cfg, unit_frames=6, progress=False).run([(src, out)])[0]
+    assert report.status == "ok", report.message
+    mid_film = [(i, m) for i, m in methods if i > 0]
+    assert mid_film and all(m == "seek" for _, m in mid_film), methods
+    a, b = decoded_frames(tmp_path / "single" / "film.mkv"), decoded_frames(out)
+    assert len(a) == 24 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))

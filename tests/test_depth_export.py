@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -12,7 +15,13 @@ from mono2stereo_conv.cli.depth import write_depth_video
 from mono2stereo_conv.config import build_config
 from mono2stereo_conv.converter import StereoConverter
 from mono2stereo_conv.depth.base import DisparityFrame
-from mono2stereo_conv.depth.export import DepthWriter, is_depth_export, quantise, read_depth_export
+from mono2stereo_conv.depth.export import (
+    DepthWriter,
+    is_depth_export,
+    open_depth_export,
+    quantise,
+    read_depth_export,
+)
 from mono2stereo_conv.io.reader import open_input
 
 
@@ -93,3 +102,63 @@ def test_m2s_depth_cli_reencodes_a_depth_video(tmp_path):
 def test_quantise_edge_cases(values):
     q, scale = quantise(values)
     assert q.dtype == np.uint16 and np.allclose(q * scale, values, atol=scale / 2 + 1e-9)
+
+
+def _numbered_export(path, n, time_base=Fraction(1, 90000), step=3003):
+    """An m2s depth video whose frame i is the constant disparity i + 1, at pts i * step (NTSC times by default:
+    not whole milliseconds, as Matroska stores them)."""
+    with DepthWriter(path, metric=True, source="test", time_base=time_base, rate=Fraction(30000, 1001)) as writer:
+        for i in range(n):
+            writer.write(DisparityFrame(np.full((6, 8), i + 1.0, np.float32), metric=True, focal_px=None), i * step)
+    return [i * step * time_base for i in range(n)]
+
+
+def _values(frames):
+    return [round(float(f.disparity.mean()), 3) for f in frames]
+
+
+def test_reading_from_a_frame_seeks_to_its_time(tmp_path):
+    path = tmp_path / "d.mkv"
+    times = _numbered_export(path, 60)
+    for start in (1, 25, 59):
+        frames, method = open_depth_export(path, start, times[start])
+        assert method == "seek"
+        assert _values(frames) == list(range(start + 1, 61))
+    # a time the file holds no frame at (another source's, say): counted from the start, the same frames
+    frames, method = open_depth_export(path, 25, times[25] + Fraction(1, 100))
+    assert method == "from start" and _values(frames) == list(range(26, 61))
+    frames, method = open_depth_export(path, 25)  # no time known
+    assert method == "from start" and _values(itertools.islice(frames, 3)) == [26, 27, 28]
+
+
+def test_a_resumed_conversion_seeks_the_depth_file(tmp_path, monkeypatch):
+    """The engine, the cluster worker and the preview hand the resume frame's time to the depth source."""
+    src, _ = shots_clip(tmp_path / "film", 12, (), audio=False)
+    depth = tmp_path / "film_depth.mkv"
+    with open_input(src) as reader:
+        frames = list(reader.frames())
+    with DepthWriter(depth, metric=False, source="test", time_base=frames[0].time_base, rate=None) as writer:
+        for f in frames:
+            writer.write(DisparityFrame(np.full((6, 8), f.index + 1.0, np.float32), metric=False), f.pts)
+    cfg = build_config(overrides={"depth": {"source": "file", "path": str(depth)}, "temporal": {"window": 3},
+                                  "device": "cpu"})
+    conv = StereoConverter(cfg)
+    with open_input(src) as reader:
+        conv.start(reader.info, resume_index=7, resume_time=frames[7].exact_time)
+        assert conv.depth_source.resume_method == "seek"
+        got = conv.depth_source.predict([f.rgb for f in frames[7:9]], [7, 8])
+    assert _values(got) == [8, 9]
+    from mono2stereo_conv import converter as converter_module
+
+    seen = []
+    real_start = converter_module.StereoConverter.start
+
+    def start(self, info, *, resume_index=0, resume_time=None):
+        seen.append((resume_index, resume_time))
+        return real_start(self, info, resume_index=resume_index, resume_time=resume_time)
+
+    monkeypatch.setattr(converter_module.StereoConverter, "start", start)
+    from mono2stereo_conv.preview import render_frame
+
+    render_frame(src, cfg, at=float(frames[5].exact_time))
+    assert seen[-1][1] == frames[seen[-1][0]].exact_time and seen[-1][0] > 0

@@ -135,7 +135,9 @@ def convert_unit(src: str | Path, dst: str | Path, cfg: ConvertConfig, unit: Uni
     reader = open_input(src, deinterlace=cfg.input.deinterlace)
     try:
         converter = converter_for(cfg)
-        converter.start(reader.info, resume_index=unit.decode_from)
+        tb = reader.info.time_base
+        converter.start(reader.info, resume_index=unit.decode_from,
+                        resume_time=unit.decode_pts * tb if unit.decode_pts is not None and tb else None)
         plan = output_plan_for(reader, Path(dst), cfg, converter)
         result = _encode_unit(converter, reader, plan, unit, folder, state,
                               on_frames or (lambda n: None))

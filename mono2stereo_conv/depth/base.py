@@ -20,6 +20,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -77,8 +78,9 @@ class DepthSource(abc.ABC):
     def predict(self, frames: Sequence[np.ndarray], indices: Sequence[int]) -> list[DisparityFrame]:
         """Return one DisparityFrame per frame (same order). ``indices`` are the frames' display indices."""
 
-    def seek(self, index: int) -> None:  # noqa: B027 - optional hook
-        """Called when the engine resumes at frame ``index`` (file sources skip ahead)."""
+    def seek(self, index: int, time: Fraction | None = None) -> None:  # noqa: B027 - optional hook
+        """Called when the engine resumes at frame ``index`` (file sources skip ahead); ``time``: that frame's
+        presentation time in seconds, when known (a file source with frame times seeks by it)."""
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release per-video resources."""

@@ -18,6 +18,7 @@ A tool that keeps only stream 0 leaves an ordinary 16-bit near-bright depth vide
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
@@ -122,29 +123,94 @@ class DepthWriter:
         self.abort() if exc_type else self.close()
 
 
-def read_depth_export(path: str | Path, start: int = 0) -> Iterator[DisparityFrame]:
-    """The DisparityFrames of a :class:`DepthWriter` file from frame ``start`` on, in display order."""
+SEEK_MARGIN_S = Fraction(1, 2)  # the seek lands on the key frame at least this long before the frame wanted
+TIME_TOLERANCE_S = Fraction(1, 1000)  # Matroska stores times in milliseconds: a frame's time is within 0.5 ms
+
+
+def open_depth_export(path: str | Path, start: int = 0,
+                      start_time: Fraction | None = None) -> tuple[Iterator[DisparityFrame], str]:
+    """The DisparityFrames of a :class:`DepthWriter` file from frame ``start`` on, in display order, and how they
+    were reached: ``"seek"`` or ``"from start"``.
+
+    ``start_time`` (seconds, when known) is the presentation time of the source's frame ``start``: the writer
+    stored each frame at its source frame's time, so the reader seeks there instead of decoding the ``start``
+    frames before it (a two-hour film's depth, cut into cluster units, would otherwise be decoded from the
+    beginning once per unit). When the file holds no frame at that time, the frames are counted from the start.
+    """
     try:
         container = av.open(str(path), "r")
     except av.error.FFmpegError as exc:
         raise InputError(f"{path}: not a readable depth video ({exc})") from None
-    with container:
+    try:
         video = container.streams.video
         if len(video) < 2 or video[1].metadata.get("title") != PARAMS_TITLE:
             raise InputError(f"{path}: the m2s depth video lacks its '{PARAMS_TITLE}' stream (remux with all "
                              "streams, or drop the M2S_DEPTH tags to read it as a relative depth video)")
         metric = video[0].metadata.get("M2S_DEPTH_METRIC") == "1"
-        maps: list[np.ndarray] = []
-        params: list[np.ndarray] = []
-        index = 0
-        for packet in container.demux(video[0], video[1]):
-            queue = maps if packet.stream.index == video[0].index else params
-            queue.extend(frame.to_ndarray(format="gray16le") for frame in packet.decode())
-            while maps and params:
-                values, words = maps.pop(0), params.pop(0)
-                if index >= start:
-                    yield _disparity(values, words, metric)
-                index += 1
+        tried = bool(start) and start_time is not None
+        pairs = _seek_pairs(container, start_time) if tried else None
+        method = "from start" if pairs is None else "seek"
+        if pairs is None:
+            if tried:
+                container.seek(0)
+            pairs = itertools.islice(_pairs(container), start, None)
+    except BaseException:
+        container.close()
+        raise
+    return _disparities(container, pairs, metric), method
+
+
+def read_depth_export(path: str | Path, start: int = 0, start_time: Fraction | None = None
+                      ) -> Iterator[DisparityFrame]:
+    """:func:`open_depth_export`'s frames."""
+    return open_depth_export(path, start, start_time)[0]
+
+
+def _disparities(container, pairs: Iterator, metric: bool) -> Iterator[DisparityFrame]:
+    with container:
+        for _, values, words in pairs:
+            yield _disparity(values, words, metric)
+
+
+def _pairs(container, keep_from: Fraction | None = None) -> Iterator[tuple[Fraction, np.ndarray, np.ndarray]]:
+    """(time, map, parameters) per frame in display order, both streams matched by their time; frames before
+    ``keep_from`` are decoded (FFV1's frames between key frames carry the coder's state on) but not converted."""
+    video = container.streams.video
+    maps: dict[int, np.ndarray] = {}
+    params: dict[int, np.ndarray] = {}
+    for packet in container.demux(video[0], video[1]):
+        if packet.pts is None or not packet.size:
+            continue
+        keep = keep_from is None or packet.pts * packet.time_base >= keep_from - TIME_TOLERANCE_S
+        queue = maps if packet.stream.index == video[0].index else params
+        for frame in packet.decode():
+            if keep:
+                queue[packet.pts] = frame.to_ndarray(format="gray16le")
+        for pts in sorted(set(maps) & set(params)):
+            yield pts * packet.time_base, maps.pop(pts), params.pop(pts)
+
+
+def _seek_pairs(container, start_time: Fraction) -> Iterator | None:
+    """The frames from the one at ``start_time`` on, after a seek; None when the file has none there."""
+    stream = container.streams.video[0]
+    target = start_time - SEEK_MARGIN_S
+    try:
+        container.seek(max(int(target / stream.time_base), 0), stream=stream, backward=True, any_frame=False)
+    except av.error.FFmpegError:
+        return None
+    pairs = _pairs(container, keep_from=start_time)
+    for time, values, words in pairs:
+        if time < start_time - TIME_TOLERANCE_S:
+            continue
+        if time > start_time + TIME_TOLERANCE_S:
+            return None
+        return _chain((time, values, words), pairs)
+    return None
+
+
+def _chain(first, rest: Iterator) -> Iterator:
+    yield first
+    yield from rest
 
 
 def _disparity(values: np.ndarray, words: np.ndarray, metric: bool) -> DisparityFrame:

@@ -127,6 +127,7 @@ class FileDepthSource(DepthSource):
         self.near = near
         self.batch_size = batch_size
         self._iter: Iterator[np.ndarray] | None = None
+        self.resume_method: str | None = None  # how the last seek reached its frame: "seek" or "from start"
         self._next_index = 0
         self._count: int | None = None
         self._export: bool | None = None  # an m2s depth export (known after the first seek)
@@ -170,13 +171,18 @@ class FileDepthSource(DepthSource):
     def start(self, info: SourceInfo) -> None:
         self.seek(0)
 
-    def seek(self, index: int) -> None:
-        from .export import is_depth_export, read_depth_export
+    def seek(self, index: int, time: Fraction | None = None) -> None:
+        """Position at frame ``index``: an ``m2s depth`` video seeks to ``time`` (its frames carry the source's
+        times), any other depth media is read from the start and skipped to ``index``."""
+        from .export import is_depth_export, open_depth_export
 
         if self._export is None:
             self._export = (self.path.is_file() and self.path.suffix.lower() not in IMAGE_EXTENSIONS
                             and is_depth_export(self.path))
-        self._iter = read_depth_export(self.path, index) if self._export else self._maps(index)
+        if self._export:
+            self._iter, self.resume_method = open_depth_export(self.path, index, time)
+        else:
+            self._iter, self.resume_method = self._maps(index), "from start"
         self._next_index = index
 
     def predict(self, frames: Sequence[np.ndarray], indices: Sequence[int]) -> list[DisparityFrame]:

@@ -81,7 +81,12 @@ class Frame:
 
     @property
     def time(self) -> float | None:
-        return None if self.pts is None or self.time_base is None else float(self.pts * self.time_base)
+        return None if self.exact_time is None else float(self.exact_time)
+
+    @property
+    def exact_time(self) -> Fraction | None:
+        """The presentation time in seconds, exactly (None without a pts)."""
+        return None if self.pts is None or self.time_base is None else self.pts * self.time_base
 
 
 @dataclass
