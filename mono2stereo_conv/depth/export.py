@@ -204,13 +204,8 @@ def _seek_pairs(container, start_time: Fraction) -> Iterator | None:
             continue
         if time > start_time + TIME_TOLERANCE_S:
             return None
-        return _chain((time, values, words), pairs)
+        return itertools.chain([(time, values, words)], pairs)
     return None
-
-
-def _chain(first, rest: Iterator) -> Iterator:
-    yield first
-    yield from rest
 
 
 def _disparity(values: np.ndarray, words: np.ndarray, metric: bool) -> DisparityFrame:

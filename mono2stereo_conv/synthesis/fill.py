@@ -33,8 +33,9 @@ every choice is either stable (which side is farther) or a continuous function o
 
 Views are uint8 or uint16 RGB (high bit depth: 0..65535); the fill keeps the dtype and rounds to it.
 
-All work is per hole run or per hole pixel (vectorised numpy), except one sliding maximum over the frame that
-finds the layered pixels, so the cost grows mostly with the hole area (``benchmarks/bench_warp.py``).
+All work is per hole run or per hole pixel (vectorised numpy; the layered test reads only the columns within the
+frame's disparity range before each run), so the cost grows with the hole area, not the frame
+(``benchmarks/bench_warp.py``).
 """
 
 from __future__ import annotations
