@@ -20,9 +20,9 @@ hole mask is added to the union (default: ``tests/data/steadiness/aloe_iw3_holes
 in this repository (Middlebury data, not redistributed here).
 
 ``fast`` is called with the left view and its disparity (``fast_fill(..., left=left, disparity=d)``, as
-``synthesize_view`` does). Figures on this machine (numpy, one frame pair): motorcycle steadiness 1.99 in the union
-(iw3 3.13), hole PSNR 16.96, full PSNR 23.82 dB; Aloe 0.33 (iw3 0.34), 18.57, 24.79 dB. What is left on Aloe is
-mostly the warp's own change on the pixels that only iw3 leaves empty (about half of the 0.33).
+``synthesize_view`` does). Figures on this machine (numpy, one frame pair): motorcycle steadiness 1.95 in the union
+(iw3 3.13), hole PSNR 17.00, full PSNR 23.84 dB; Aloe 0.30 (iw3 0.34), 18.59, 24.80 dB. What is left on Aloe is
+mostly the warp's own change on the pixels that only iw3 leaves empty (about half of the 0.30).
 
 Run: ``python benchmarks/bench_steadiness.py [--aloe DIR] [--no-diffusion]``.
 """

@@ -340,3 +340,24 @@ def test_disparity_needs_left_and_must_match():
         fast_fill(warped, holes, order, left=warped, disparity=order[:, :4])
     with pytest.raises(ValueError, match="disparity must be"):
         fast_fill(warped, holes, order, left=warped, disparity=order.astype(np.int32))
+
+
+def test_far_pixels_in_the_cracks_of_a_steep_surface_are_hidden():
+    """A near surface whose disparity steps by 2 px per column (more than the warp joins) is warped with 2-px
+    cracks, and the far background it was carried past lands in them: blue specks on a green surface. They are
+    filled as cracks of the green surface; a real slit, whose background lies between its sides in the left view,
+    is kept."""
+    left, disparity = _row_scene([(slice(0, 100), BLUE, 2.0), (slice(100, 116), GREEN, 0.0),
+                                  (slice(116, 200), RED, 2.0)], height=4)
+    disparity[:, 100:116] = 40 - 2 * np.arange(16, dtype=np.float32)
+    warped, holes, order = forward_warp(left, disparity, return_depth_order=True, snap_radius=0)
+    specks = (warped[0, 60:98] == BLUE).all(axis=1)
+    assert specks.sum() >= 20 and not holes[0, 60:98].any()  # the cracks are full of valid blue pixels
+    filled = fast_fill(warped, holes, order, left=left, disparity=disparity)
+    np.testing.assert_array_equal(filled[:, 60:98], np.broadcast_to(GREEN, (4, 38, 3)))
+    left, disparity = _row_scene([(slice(0, 30), BLUE, 2.0), (slice(30, 40), GREEN, 20.0), (slice(40, 42), BLUE, 2.0),
+                                  (slice(42, 52), GREEN, 20.0), (slice(52, 80), BLUE, 2.0)], height=4)
+    warped, holes, order = forward_warp(left, disparity, return_depth_order=True)
+    filled = fast_fill(warped, holes, order, left=left, disparity=disparity)
+    np.testing.assert_array_equal(filled[:, 38:40], warped[:, 38:40])  # the slit's background, where it lands
+    np.testing.assert_array_equal(warped[0, 38:40], [BLUE, BLUE])

@@ -50,11 +50,11 @@ def test_densified_disparity_is_the_warp_tests_one(bench, motorcycle):
 def test_fast_fill_is_steadier_than_iw3_and_keeps_its_quality(bench, motorcycle):
     m = bench.measure(motorcycle, bench.fast)
     iw3_steady, _, _, iw3_hole_psnr, iw3_full_psnr = bench.IW3_FIGURES["motorcycle"]
-    # Measured: steadiness 1.99 in the union holes (iw3 forward_fill 3.13, the first mirrored fill 3.90),
-    # 1.29 in our own holes; hole PSNR 16.96 dB (iw3 14.63); full PSNR 23.82 dB (iw3 22.19).
+    # Measured: steadiness 1.95 in the union holes (iw3 forward_fill 3.13, the first mirrored fill 3.90),
+    # 1.28 in our own holes; hole PSNR 17.00 dB (iw3 14.63); full PSNR 23.84 dB (iw3 22.19).
     assert m["steady_in"] <= 3.1 < iw3_steady
-    assert m["steady_in"] == pytest.approx(1.99, abs=0.05)
-    assert m["steady_ours"] == pytest.approx(1.29, abs=0.05)
+    assert m["steady_in"] == pytest.approx(1.95, abs=0.05)
+    assert m["steady_ours"] == pytest.approx(1.28, abs=0.05)
     assert m["hole_psnr"] >= 16.5 > iw3_hole_psnr
     assert m["full_psnr"] >= 23.8 > iw3_full_psnr
     assert 0.8 <= m["steady_out"] <= 1.1  # outside the holes the figure measures the warp itself
@@ -96,9 +96,9 @@ def test_aloe_steadiness_and_quality(bench):
     assert pair.iw3_holes is not None and pair.iw3_holes.shape == pair.disparity.shape
     m = bench.measure(pair, bench.fast)
     iw3_steady, _, _, iw3_hole_psnr, iw3_full_psnr = bench.IW3_FIGURES["aloe"]
-    # Measured: steadiness 0.33 in the union holes, 0.20 in our own holes (iw3 forward_fill 0.34 / 0.14); hole
-    # PSNR 18.57 dB (iw3 16.35); full PSNR 24.79 dB (iw3 23.10).
-    assert m["steady_in"] == pytest.approx(0.33, abs=0.03)
+    # Measured: steadiness 0.30 in the union holes, 0.20 in our own holes (iw3 forward_fill 0.34 / 0.14); hole
+    # PSNR 18.59 dB (iw3 16.35); full PSNR 24.80 dB (iw3 23.10).
+    assert m["steady_in"] == pytest.approx(0.30, abs=0.03)
     assert m["steady_ours"] == pytest.approx(0.20, abs=0.03)
     assert m["steady_in"] <= 0.4 and m["steady_in"] < iw3_steady
     assert m["hole_psnr"] >= 17.9 > iw3_hole_psnr

@@ -5,6 +5,8 @@ So a hole must take its colour from the FAR side of the row, never from the fore
 built to stay put when the depth changes a little from frame to frame (``benchmarks/bench_steadiness.py``):
 every choice is either stable (which side is farther) or a continuous function of the geometry.
 
+0. Far pixels that the warp let through a 1-3 px crack of a steep near surface (specks on a leaf seen almost
+   edge-on) are filled as holes (:func:`_crack_leaks`).
 1. The holes are cut into horizontal runs; each run's neighbours are the valid pixels just left and right of it,
    except that a *layered* left neighbour (a pixel whose source column lies left of one already placed before
    it: a surface a nearer one was carried past, which comes and goes as the depth changes) is looked past to the
@@ -53,6 +55,7 @@ SURFACE_RAMP_PX = 4.0  # width of the crack -> disocclusion ramp around same_sur
 JOIN_PX = 2.0  # neighbouring warped pixels whose disparities differ by at most this are one surface
 LAYERED_PX = 0.5  # a warped pixel whose source column is this far left of the row's running maximum is layered
 BEHIND_SEARCH_PX = 4  # the background plateau behind an occluder is looked for this many columns past its silhouette
+LEAK_PX = 3  # the widest crack of a steep surface through which far pixels that the warp let through are hidden
 _MAX_VALUE = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}  # the view dtypes and their largest value
 
 
@@ -79,6 +82,45 @@ def _hole_runs(holes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     changes = np.flatnonzero(padded[:, 1:] != padded[:, :-1])  # flat indices into (height, width + 1)
     rows, cols = np.divmod(changes, width + 1)
     return rows[0::2], cols[0::2], cols[1::2]
+
+
+def _crack_leaks(holes: np.ndarray, depth: np.ndarray, same_surface_px: float) -> np.ndarray:
+    """(H, W) bool: far pixels the warp let through a crack of a steep near surface, to be filled as holes.
+
+    A surface whose disparity steps by more than the warp's join threshold between neighbours (a leaf seen almost
+    edge-on) is warped with 1-3 px cracks, and pixels of a far surface that it was carried past can land in them:
+    pale specks on the leaf, which come and go as the depth changes. A valid pixel p is such a leak when a valid
+    pixel k <= ``LEAK_PX`` columns to its left has a disparity greater by more than k + ``LAYERED_PX`` (so its
+    source column is greater: it passed over p) and by more than ``JOIN_PX``, and the nearest valid pixels on
+    either side that are not themselves passed over, at most ``LEAK_PX`` + 1 columns apart, lie on one surface
+    (disparities within ``same_surface_px + SURFACE_RAMP_PX / 2``) nearer than p by more than ``JOIN_PX``. A real
+    slit in a near surface is kept (its background comes from between the two sides in the left view: not passed
+    over), and so is a thin near object's background (its two sides are not one surface)."""
+    height, width = holes.shape
+    valid = ~holes
+    passed = np.zeros((height, width), dtype=bool)
+    for k in range(1, LEAK_PX + 1):
+        step = np.float32(max(k + LAYERED_PX, JOIN_PX))
+        passed[:, k:] |= (depth[:, :-k] - depth[:, k:] > step) & valid[:, :-k]
+    passed &= valid
+    ys, xs = np.nonzero(passed)
+    leaks = np.zeros((height, width), dtype=bool)
+    if not len(ys):
+        return leaks
+    offsets = np.arange(1, LEAK_PX + 2)[None, :]
+    sides = []
+    for sign in (-1, 1):  # the nearest valid pixel not passed over, to the left and to the right
+        cols = xs[:, None] + sign * offsets
+        safe = np.clip(cols, 0, width - 1)
+        solid = (cols >= 0) & (cols < width) & valid[ys[:, None], safe] & ~passed[ys[:, None], safe]
+        sides.append((solid.any(axis=1), safe[np.arange(len(xs)), np.argmax(solid, axis=1)]))
+    (has_left, left), (has_right, right) = sides
+    d_left, d_right = depth[ys, left], depth[ys, right]
+    leak = (has_left & has_right & (right - left - 1 <= LEAK_PX)
+            & (np.abs(d_left - d_right) <= same_surface_px + SURFACE_RAMP_PX / 2)
+            & (depth[ys, xs] < np.minimum(d_left, d_right) - np.float32(JOIN_PX)))
+    leaks[ys[leak], xs[leak]] = True
+    return leaks
 
 
 def _layered(holes: np.ndarray, depth: np.ndarray) -> np.ndarray:
@@ -392,11 +434,13 @@ def fast_fill(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray, *,
     if vertical_smooth < 1 or vertical_smooth % 2 == 0:
         raise ValueError(f"vertical_smooth must be a positive odd number of rows, got {vertical_smooth}")
     result = warped.copy()
+    depth = depth_order.astype(np.float32, copy=False)
+    holes = holes | _crack_leaks(holes, depth, same_surface_px)
     if not holes.any():
         return result
     surface = None if disparity is None else disparity.astype(np.float32, copy=False)
-    fy, fx, colours, remainder = _fill_runs(warped, holes, depth_order.astype(np.float32, copy=False), left, surface,
-                                            background_margin, window, edge_erosion, same_surface_px)
+    fy, fx, colours, remainder = _fill_runs(warped, holes, depth, left, surface, background_margin, window,
+                                            edge_erosion, same_surface_px)
     result[fy, fx] = _to_dtype(colours, result.dtype)
     if vertical_smooth > 1 and len(fy):
         _smooth_vertically(result, fy, fx, vertical_smooth)

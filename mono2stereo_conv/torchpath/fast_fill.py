@@ -7,10 +7,11 @@ so that on the CPU the result equals the numpy fill (bit for bit on the test sce
 of it. The batch is handled as one stack of B·H rows: hole runs
 never cross a row, and the vertical smoothing is kept inside each frame.
 
-Stages, as in the numpy fill: hole runs -> occluder (a layered left neighbour looked past), far side and
-crack/disocclusion ramp weight per run -> one colour per far-side run (median over ``window`` left-view columns
-beyond the silhouette, read from ``left`` at exact source columns when given; with ``disparity`` too, past the
-occluder's silhouette) -> blend of both sides for the crack share -> ``edge_erosion`` rim -> vertical smoothing.
+Stages, as in the numpy fill: far pixels leaking through cracks added to the holes -> hole runs -> occluder (a
+layered left neighbour looked past), far side and crack/disocclusion ramp weight per run -> one colour per far-side
+run (median over ``window`` left-view columns beyond the silhouette, read from ``left`` at exact source columns when
+given; with ``disparity`` too, past the occluder's silhouette) -> blend of both sides for the crack share ->
+``edge_erosion`` rim -> vertical smoothing.
 The layered pixels are found with one ``cummax`` over whole rows (the numpy fill reads only the columns within the
 disparity range before each run; a maximum is exact, so both give the same pixels).
 
@@ -38,6 +39,7 @@ from ..synthesis.fill import (
     BEHIND_SEARCH_PX,
     JOIN_PX,
     LAYERED_PX,
+    LEAK_PX,
     SURFACE_RAMP_PX,
 )
 
@@ -55,6 +57,36 @@ def _hole_runs(holes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
     changes = torch.nonzero((padded[:, 1:] != padded[:, :-1]).reshape(-1)).squeeze(1)
     rows, cols = changes // (width + 1), changes % (width + 1)
     return rows[0::2], cols[0::2], cols[1::2]
+
+
+def _crack_leaks(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: float) -> torch.Tensor:
+    """(R, W) bool: far pixels let through a crack of a steep near surface (``synthesis.fill._crack_leaks``)."""
+    rows_n, width = holes.shape
+    device = holes.device
+    valid = ~holes
+    passed = torch.zeros((rows_n, width), dtype=torch.bool, device=device)
+    for k in range(1, LEAK_PX + 1):
+        passed[:, k:] |= (depth[:, :-k] - depth[:, k:] > max(k + LAYERED_PX, JOIN_PX)) & valid[:, :-k]
+    passed &= valid
+    ys, xs = torch.nonzero(passed, as_tuple=True)
+    leaks = torch.zeros((rows_n, width), dtype=torch.bool, device=device)
+    if not len(ys):
+        return leaks
+    offsets = torch.arange(1, LEAK_PX + 2, device=device)[None, :]
+    sides = []
+    for sign in (-1, 1):
+        cols = xs[:, None] + sign * offsets
+        safe = cols.clamp(0, width - 1)
+        solid = (cols >= 0) & (cols < width) & valid[ys[:, None], safe] & ~passed[ys[:, None], safe]
+        first = solid.to(torch.int32).argmax(dim=1, keepdim=True)
+        sides.append((solid.any(dim=1), safe.gather(1, first)[:, 0]))
+    (has_left, left), (has_right, right) = sides
+    d_left, d_right = depth[ys, left], depth[ys, right]
+    leak = (has_left & has_right & (right - left - 1 <= LEAK_PX)
+            & ((d_left - d_right).abs() <= same_surface_px + SURFACE_RAMP_PX / 2)
+            & (depth[ys, xs] < torch.minimum(d_left, d_right) - JOIN_PX))
+    leaks[ys[leak], xs[leak]] = True
+    return leaks
 
 
 def _layered(holes: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
@@ -377,6 +409,7 @@ def fast_fill_batch(warped: torch.Tensor, holes: torch.Tensor, depth_order: torc
     source = None if left is None else left.reshape(batch * height, width, 3)
     surface = None if disparity is None else disparity.reshape(batch * height, width).to(torch.float32)
     result = image.clone()
+    mask = mask | _crack_leaks(mask, depth, same_surface_px)
     if not bool(mask.any()):
         return result.view_as(warped)
     fy, fx, colours, rest_y, rest_x = _fill_runs(image, mask, depth, source, surface, background_margin, window,
