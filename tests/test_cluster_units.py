@@ -55,6 +55,26 @@ def test_warmup_covers_the_ema_memory():
     assert warmup_frames(TemporalConfig(enabled=False)) == 0
 
 
+def test_workers_get_the_settings_that_choose_the_model_files(monkeypatch):
+    """A worker on another node must look for the weights where the driver does and load the same revisions."""
+    import types
+
+    from mono2stereo_conv.cluster.connect import ClusterSpec, connect, forwarded_environment
+
+    env = {"M2S_WEIGHTS_DIR": "/shared/weights", "M2S_REVISION_VGGT_1B": "main", "HF_HUB_OFFLINE": "1",
+           "HF_HOME": "/shared/hf", "HF_TOKEN": "hf_secret", "PATH": "/usr/bin", "CUDA_VISIBLE_DEVICES": "0"}
+    assert forwarded_environment(env) == {"HF_HOME": "/shared/hf", "HF_HUB_OFFLINE": "1",
+                                          "M2S_REVISION_VGGT_1B": "main", "M2S_WEIGHTS_DIR": "/shared/weights"}
+    calls = []
+    fake = types.SimpleNamespace(is_initialized=lambda: False, init=lambda **kw: calls.append(kw))
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    monkeypatch.setenv("M2S_WEIGHTS_DIR", "/shared/weights")
+    for spec in (ClusterSpec("local", cpus=2), ClusterSpec("address", address="head:6379")):
+        connect(spec)
+        assert calls[-1]["runtime_env"]["env_vars"]["M2S_WEIGHTS_DIR"] == "/shared/weights"
+        assert "PATH" not in calls[-1]["runtime_env"]["env_vars"]
+
+
 def test_cluster_values_parse():
     assert parse_cluster("local").kind == "local" and parse_cluster("local:3").cpus == 3
     assert parse_cluster("auto").address == "auto"
