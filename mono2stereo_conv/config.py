@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from . import encoders, layouts
-from .errors import ConfigError
+from .errors import ConfigError, M2SError
 from .layouts.anaglyph import METHODS as ANAGLYPHS
 from .naming import STYLES as NAME_STYLES
 
@@ -230,6 +231,22 @@ class SynthesisConfig:
             raise ConfigError(f"synthesis.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
 
 
+def _revision_pairs(value) -> tuple[tuple[str, str], ...]:
+    """A {key: revision} table, "KEY=REV" strings or (key, revision) pairs -> sorted ((key, revision), ...)."""
+    if not value:
+        return ()
+    if isinstance(value, Mapping):
+        items = [f"{k}={v}" for k, v in value.items()]
+    else:
+        items = [item if isinstance(item, str) else "=".join(map(str, item)) for item in value]
+    from .weights import parse_revisions  # no torch: the registry only
+
+    try:
+        return tuple(sorted(parse_revisions(items).items()))
+    except M2SError as exc:
+        raise ConfigError(f"depth.revisions: {exc}") from None
+
+
 @dataclass(frozen=True)
 class DepthConfig:
     """Where per-frame disparity comes from.
@@ -244,6 +261,9 @@ class DepthConfig:
         num_tokens: token budget of the model input (MoGe-2's rule picks the grid from the aspect ratio).
         batch_size: frames per model call.
         weights_dir: a folder holding offline copies of the checkpoints.
+        revisions: checkpoint revisions used instead of the pins, as ((key, revision), ...) sorted by key; given as
+            a table {key: revision} (a preset) or "KEY=REV" strings (``--revision``). They travel with the config
+            to every cluster worker; ``$M2S_REVISION_<KEY>`` is the fallback for keys not named.
     """
 
     source: str = "stereovggt"
@@ -253,8 +273,10 @@ class DepthConfig:
     num_tokens: int = 1200
     batch_size: int = 4
     weights_dir: str | None = None
+    revisions: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "revisions", _revision_pairs(self.revisions))
         if self.source not in DEPTH_SOURCES:
             raise ConfigError(f"depth.source must be one of {', '.join(DEPTH_SOURCES)}, got {self.source!r}")
         if self.source == "file" and not self.path:

@@ -119,7 +119,8 @@ class StereoConverter:
 
         device = resolve_device(self.config.device)
         return Mono2StereoInpainter.from_pretrained(weights_dir=self.config.depth.weights_dir, fill=fill,
-                                                    device=str(device), dtype=low_precision_dtype(device))
+                                                    device=str(device), dtype=low_precision_dtype(device),
+                                                    revisions=dict(self.config.depth.revisions))
 
     def start(self, info: SourceInfo, *, resume_index: int = 0, resume_time: Fraction | None = None) -> None:
         """Begin a video (at display index ``resume_index`` when resuming; ``resume_time``: that frame's

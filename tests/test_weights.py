@@ -290,3 +290,40 @@ def test_cli_merge_without_weights_exits_2(tmp_path):
 
     result = CliRunner().invoke(merge_command, ["--weights-dir", str(tmp_path)])
     assert result.exit_code == 2 and "m2s weights download vggt-1b" in result.output
+
+
+def test_revisions_in_the_config_reach_every_model_loader(tmp_path, monkeypatch):
+    """``--revision`` / ``depth.revisions`` is part of the config (so a cluster's workers get it) and is what the
+    StereoVGGT source and the Mono2Stereo filler ask the resolver for."""
+    from click.testing import CliRunner
+
+    from mono2stereo_conv.cli import main
+    from mono2stereo_conv.config import ConfigError, DepthConfig, build_config
+    from mono2stereo_conv.converter import StereoConverter
+    from mono2stereo_conv.depth.stereovggt_source import StereoVGGTSource
+
+    assert DepthConfig(revisions={"vggt-1b": "main"}).revisions == (("vggt-1b", "main"),)
+    assert DepthConfig(revisions=["vggt-1b=abc", "moge-2-vitl-normal=def"]).revisions == (
+        ("moge-2-vitl-normal", "def"), ("vggt-1b", "abc"))
+    with pytest.raises(ConfigError, match="depth.revisions: unknown weights key 'nope'"):
+        DepthConfig(revisions=["nope=1"])
+    asked = {}
+
+    def resolve(key, **kwargs):
+        asked[weights.get(key).key] = kwargs.get("revision")
+        raise WeightsError(f"{key}: not here (test)")
+
+    monkeypatch.setattr(weights, "resolve", resolve)
+    cfg = build_config(overrides={"depth": {"revisions": ["vggt-1b=abc"]}, "device": "cpu"})
+    with pytest.raises(WeightsError):
+        StereoVGGTSource.from_config(cfg.depth, device="cpu").load()
+    assert asked == {"vggt-1b": "abc", "moge-2-vitl-normal": None}
+    filling = build_config(overrides={"depth": {"source": "file", "path": str(tmp_path / "d.mkv"),
+                                                "revisions": ["sd2-text-encoder-config=xyz"]},
+                                      "fill": {"method": "mono2stereo"}, "device": "cpu"})
+    with pytest.raises(WeightsError):
+        StereoConverter(filling)._make_filler()
+    assert asked["sd2-text-encoder-config"] == "xyz"  # the filler's first file
+    r = CliRunner().invoke(main, ["convert", str(tmp_path / "in.mp4"), "-o", str(tmp_path / "o.mkv"),
+                                  "--revision", "vggt-1b=main", "--revision", "nope=1"])
+    assert r.exit_code != 0 and "unknown weights key 'nope'" in r.output

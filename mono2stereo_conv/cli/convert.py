@@ -27,7 +27,7 @@ CONFIG_KEYS = {
     "layout": ("output", "layout"), "anaglyph": ("output", "anaglyph"), "codec": ("output", "codec"),
     "crf": ("output", "crf"), "encoder_preset": ("output", "preset"), "segment_frames": ("output", "segment_frames"),
     "depth_source": ("depth", "source"), "depth_path": ("depth", "path"), "depth_near": ("depth", "near"),
-    "pipeline": ("depth", "pipeline"), "weights_dir": ("depth", "weights_dir"),
+    "pipeline": ("depth", "pipeline"), "weights_dir": ("depth", "weights_dir"), "revisions": ("depth", "revisions"),
     "stereo_mode": ("stereo", "mode"), "baseline": ("stereo", "baseline"), "divergence": ("stereo", "divergence"),
     "convergence": ("stereo", "convergence"), "symmetric": ("stereo", "symmetric"),
     "zero_parallax_percentile": ("stereo", "zero_parallax_percentile"),
@@ -53,12 +53,13 @@ def _apply_preset(ctx: click.Context, _param, value: str | None) -> str | None:
             raise click.BadParameter(str(exc)) from None
         reverse = {v: k for k, v in CONFIG_KEYS.items()}
         ctx.default_map = {reverse[(s, k)]: v for s, vals in table.items() if isinstance(vals, dict)
-                           for k, v in vals.items() if (s, k) in reverse}
+                           for k, v in vals.items() if (s, k) in reverse and not isinstance(v, dict)}
     return value
 
 
 def _opt(*decls, param: str, **kw):
-    return click.option(*decls, param, default=_default(param), show_default=True, **kw)
+    kw.setdefault("show_default", True)
+    return click.option(*decls, param, default=_default(param), **kw)
 
 
 class _Convergence(click.ParamType):
@@ -99,6 +100,9 @@ _OPTIONS = [
     _opt("--pipeline", param="pipeline", help="StereoVGGT pipeline spec (see pipelines/), e.g. an ablation variant."),
     _opt("--weights", "--weights-dir", param="weights_dir", type=click.Path(), envvar="M2S_WEIGHTS_DIR",
         help="Folder with offline copies of the checkpoints (<file> or <repo_id>/<file>)."),
+    _opt("--revision", param="revisions", multiple=True, metavar="KEY=REV", show_default=False,
+        help="Use this revision (commit or branch) of checkpoint KEY instead of its pin; repeatable (see `m2s "
+             "weights list`; a cluster's workers use it too) [env: M2S_REVISION_<KEY>]."),
     _opt("--stereo-mode", param="stereo_mode", type=click.Choice(["auto", "prior", "divergence"]),
         help="Stereo strength model."),
     _opt("--baseline", param="baseline", type=float,

@@ -27,14 +27,17 @@ if TYPE_CHECKING:
 @click.option("--pipeline", default=None, help="StereoVGGT pipeline spec (see pipelines/).")
 @click.option("--weights", "--weights-dir", "weights_dir", type=click.Path(), envvar="M2S_WEIGHTS_DIR",
               help="Folder with offline copies of the checkpoints.")
+@click.option("--revision", "revisions", multiple=True, metavar="KEY=REV",
+              help="Use this revision of checkpoint KEY instead of its pin; repeatable [env: M2S_REVISION_<KEY>].")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:N.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def depth(input_path, output, depth_source, depth_path, pipeline, weights_dir, device, no_progress):
+def depth(input_path, output, depth_source, depth_path, pipeline, weights_dir, revisions, device, no_progress):
     """Write the depth of INPUT (video, image or image folder) as a 16-bit FFV1 Matroska video."""
     dst = Path(output)
     if dst.suffix.lower() not in (".mkv", ".mka", ".mk3d"):
         raise click.UsageError(f"{dst}: the depth video is Matroska: give a .mkv output")
-    section = {"source": "file" if depth_path else depth_source, "path": depth_path, "weights_dir": weights_dir}
+    section = {"source": "file" if depth_path else depth_source, "path": depth_path, "weights_dir": weights_dir,
+               "revisions": revisions or None}
     if pipeline:
         section["pipeline"] = pipeline
     try:

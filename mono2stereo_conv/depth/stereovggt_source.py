@@ -19,7 +19,7 @@ the heads read stay in that dtype, and the heads compute in fp32. ``dtype=torch.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,6 +64,8 @@ class StereoVGGTSource(DepthSource):
         num_tokens: token budget of the model input (``DepthConfig.num_tokens``).
         batch_size: frames per model call.
         weights_dir: folder of offline checkpoint copies (``DepthConfig.weights_dir``; default ``$M2S_WEIGHTS_DIR``).
+        revisions: {weights key: revision} used instead of the pins (``DepthConfig.revisions``; a key not named
+            falls back to ``$M2S_REVISION_<KEY>``, then the pin).
         device: ``"auto"``, ``"cpu"``, ``"cuda[:N]"``...
         dtype: None = automatic (fp32 on CPU, bf16/fp16 autocast on CUDA), or force ``torch.float32`` /
             ``torch.bfloat16`` / ``torch.float16``.
@@ -91,6 +93,7 @@ class StereoVGGTSource(DepthSource):
         num_tokens: int = 1200,
         batch_size: int = 4,
         weights_dir: str | Path | None = None,
+        revisions: Mapping[str, str] | None = None,
         device: str | torch.device | None = "auto",
         dtype: torch.dtype | None = None,
         baseline: float = 1.0,
@@ -114,6 +117,7 @@ class StereoVGGTSource(DepthSource):
         self.num_tokens = int(num_tokens)
         self.batch_size = int(batch_size)
         self.weights_dir = weights_dir
+        self.revisions = dict(revisions or {})
         self.device = resolve_device(device)
         self.autocast_dtype = _autocast_dtype(self.device, dtype)
         self.baseline = float(baseline)
@@ -136,6 +140,7 @@ class StereoVGGTSource(DepthSource):
             num_tokens=depth_cfg.num_tokens,
             batch_size=depth_cfg.batch_size,
             weights_dir=depth_cfg.weights_dir,
+            revisions=dict(depth_cfg.revisions),
             device=device,
             dtype=dtype,
             **kwargs,
@@ -151,7 +156,8 @@ class StereoVGGTSource(DepthSource):
         for role in ("vggt", "moge"):
             key = self.spec.weights[role]
             try:
-                paths[role] = weights.resolve(key, weights_dir=self.weights_dir, allow_download=self.allow_download)
+                paths[role] = weights.resolve(key, weights_dir=self.weights_dir, allow_download=self.allow_download,
+                                              revision=self.revisions.get(weights.get(key).key))
             except WeightsError as exc:
                 problems.append(str(exc))
         if problems:

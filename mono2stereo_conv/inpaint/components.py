@@ -466,15 +466,20 @@ def load_components_from_weights_dir(
     progress: bool = True,
     text_embedding: torch.Tensor | str | os.PathLike | None = None,
     cache_dir: str | os.PathLike | None = None,
+    revisions: Mapping[str, str] | None = None,
 ) -> Mono2StereoComponents:
-    """Resolve every file through :func:`mono2stereo_conv.weights.resolve` and load them.
+    """Resolve every file through :func:`mono2stereo_conv.weights.resolve` (``revisions``: {key: revision}
+    instead of the pins) and load them.
 
     The text encoder is loaded only when no cached empty-prompt embedding exists for its file and none is given.
     """
     from ..weights import resolve
 
+    chosen = dict(revisions or {})
+
     def get(key: str) -> Path:
-        return resolve(key, weights_dir=weights_dir, allow_download=allow_download, progress=progress)
+        return resolve(key, weights_dir=weights_dir, allow_download=allow_download, progress=progress,
+                       revision=chosen.get(key))
 
     if text_embedding is None:
         text_embedding = cached_empty_text_embedding(

@@ -26,6 +26,7 @@ upsampling blur stays inside holes that are a few pixels to a few tens of pixels
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import cv2
@@ -119,6 +120,7 @@ class Mono2StereoInpainter:
         progress: bool = True,
         text_embedding: torch.Tensor | str | os.PathLike | None = None,
         cache_dir: str | os.PathLike | None = None,
+        revisions: Mapping[str, str] | None = None,
     ) -> Mono2StereoInpainter:
         """Resolve the release UNet and the SD2 files through :mod:`mono2stereo_conv.weights` and build the filler.
 
@@ -127,6 +129,7 @@ class Mono2StereoInpainter:
             fill: filler settings (default ``FillConfig(method="mono2stereo")``).
             device, dtype: where and in which dtype the networks run.
             allow_download, progress: passed to ``resolve``.
+            revisions: {weights key: revision} used instead of the pins (``DepthConfig.revisions``).
             text_embedding: a precomputed empty-prompt embedding (tensor or safetensors file); when None it is read
                 from the cache (``cache_dir``, default :func:`mono2stereo_conv.weights.cache_root`) or computed once with
                 the SD2 text encoder.
@@ -136,7 +139,7 @@ class Mono2StereoInpainter:
         """
         components = load_components_from_weights_dir(
             weights_dir, allow_download=allow_download, progress=progress, text_embedding=text_embedding,
-            cache_dir=cache_dir,
+            cache_dir=cache_dir, revisions=revisions,
         )
         return cls(components, fill, device=device, dtype=dtype)
 
