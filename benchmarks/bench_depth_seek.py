@@ -11,6 +11,7 @@ Run: ``python benchmarks/bench_depth_seek.py [--frames 3000] [--size 640x360]``.
 from __future__ import annotations
 
 import argparse
+import itertools
 import tempfile
 import time
 from fractions import Fraction
@@ -36,7 +37,7 @@ def write(path: Path, frames: int, width: int, height: int) -> None:
 def read(path: Path, start: int, count: int, by_time: bool) -> tuple[float, str]:
     t0 = time.perf_counter()
     frames, method = open_depth_export(path, start, start * STEP * TIME_BASE if by_time else None)
-    for _, frame in zip(range(count), frames, strict=False):
+    for frame in itertools.islice(frames, count):
         assert frame.disparity.shape[0] > 0
     frames.close()
     return time.perf_counter() - t0, method
