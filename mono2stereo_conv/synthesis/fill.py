@@ -74,6 +74,17 @@ def _check_inputs(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray
                          f"{getattr(depth_order, 'shape', None)} {getattr(depth_order, 'dtype', None)}")
 
 
+def check_options(background_margin: int, window: int, edge_erosion: int, vertical_smooth: int) -> None:
+    """The fill's option ranges (shared with the torch port); ValueError naming the option."""
+    for name, value in (("background_margin", background_margin), ("edge_erosion", edge_erosion)):
+        if not 0 <= value <= 8:
+            raise ValueError(f"{name} must be in [0, 8] pixels, got {value}")
+    if not 1 <= window <= 32:
+        raise ValueError(f"window must be in [1, 32] columns, got {window}")
+    if vertical_smooth < 1 or vertical_smooth % 2 == 0:
+        raise ValueError(f"vertical_smooth must be a positive odd number of rows, got {vertical_smooth}")
+
+
 def _hole_runs(holes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Horizontal runs of hole pixels: (row, start column, end column exclusive) per run, row-major order."""
     height, width = holes.shape
@@ -426,13 +437,7 @@ def fast_fill(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray, *,
         raise ValueError(f"disparity must be the (H, W) float disparity of left (which must be given too), matching "
                          f"warped {warped.shape[:2]}, got {getattr(disparity, 'shape', None)} "
                          f"{getattr(disparity, 'dtype', None)}{' without left' if left is None else ''}")
-    for name, value in (("background_margin", background_margin), ("edge_erosion", edge_erosion)):
-        if not 0 <= value <= 8:
-            raise ValueError(f"{name} must be in [0, 8] pixels, got {value}")
-    if not 1 <= window <= 32:
-        raise ValueError(f"window must be in [1, 32] columns, got {window}")
-    if vertical_smooth < 1 or vertical_smooth % 2 == 0:
-        raise ValueError(f"vertical_smooth must be a positive odd number of rows, got {vertical_smooth}")
+    check_options(background_margin, window, edge_erosion, vertical_smooth)
     result = warped.copy()
     depth = depth_order.astype(np.float32, copy=False)
     holes = holes | _crack_leaks(holes, depth, same_surface_px)

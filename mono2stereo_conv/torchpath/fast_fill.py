@@ -41,6 +41,7 @@ from ..synthesis.fill import (
     LAYERED_PX,
     LEAK_PX,
     SURFACE_RAMP_PX,
+    check_options,
 )
 
 
@@ -368,16 +369,6 @@ def _check_disparity(disparity: torch.Tensor | None, warped: torch.Tensor, left:
                          f"{' without left' if left is None else ''}")
 
 
-def _check_options(background_margin: int, window: int, edge_erosion: int, vertical_smooth: int) -> None:
-    for name, value in (("background_margin", background_margin), ("edge_erosion", edge_erosion)):
-        if not 0 <= value <= 8:
-            raise ValueError(f"{name} must be in [0, 8] pixels, got {value}")
-    if not 1 <= window <= 32:
-        raise ValueError(f"window must be in [1, 32] columns, got {window}")
-    if vertical_smooth < 1 or vertical_smooth % 2 == 0:
-        raise ValueError(f"vertical_smooth must be a positive odd number of rows, got {vertical_smooth}")
-
-
 def fast_fill_batch(warped: torch.Tensor, holes: torch.Tensor, depth_order: torch.Tensor,
                     left: torch.Tensor | None = None, *, disparity: torch.Tensor | None = None,
                     background_margin: int = DEFAULT_BACKGROUND_MARGIN,
@@ -401,7 +392,7 @@ def fast_fill_batch(warped: torch.Tensor, holes: torch.Tensor, depth_order: torc
     """
     _check_inputs(warped, holes, depth_order, left)
     _check_disparity(disparity, warped, left)
-    _check_options(background_margin, window, edge_erosion, vertical_smooth)
+    check_options(background_margin, window, edge_erosion, vertical_smooth)
     batch, height, width, _ = warped.shape
     image = warped.reshape(batch * height, width, 3)
     mask = holes.reshape(batch * height, width)
