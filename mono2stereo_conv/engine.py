@@ -196,11 +196,15 @@ def completeness(reader, total: int) -> tuple[str, list[str], str]:
     reader's judgement: an AVI index or a duration x rate estimate is off by frames on real files and is never
     used).
     """
-    info = reader.info
+    return completeness_of(reader.info, reader.decode_errors, getattr(reader, "lost_frames", 0), total)
+
+
+def completeness_of(info, decode_errors: list[str], lost_frames: int, total: int) -> tuple[str, list[str], str]:
+    """:func:`completeness` from a decode's record: the source's info, its decode errors and lost frames."""
     exact = info.frame_count if info.frame_count_exact else None
-    errors = [w for w in reader.decode_errors if w.startswith("decode error")]
-    lost = max(0, exact - total) if exact else getattr(reader, "lost_frames", 0)
-    warnings = list(reader.decode_errors)
+    errors = [w for w in decode_errors if w.startswith("decode error")]
+    lost = max(0, exact - total) if exact else lost_frames
+    warnings = list(decode_errors)
     if lost and exact:
         warnings.append(f"decode error: the container states {exact} frames but only {total} decode ({lost} lost)")
     if not (errors or lost):

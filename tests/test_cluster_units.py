@@ -6,6 +6,7 @@ plan's warm-up can be shortened with monkeypatch and the re-run from the predece
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -250,3 +251,63 @@ def test_units_seek_an_m2s_depth_video_and_give_the_single_run(tmp_path, monkeyp
     assert mid_film and all(m == "seek" for _, m in mid_film), methods
     a, b = decoded_frames(tmp_path / "single" / "film.mkv"), decoded_frames(out)
     assert len(a) == 24 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+PLANNED = ["packed_b_avi", "h264_ts_offset", "mpeg2_ts", "vfr_mkv", "mp4_editlist", "h264_mkv", "interlaced_mpeg2",
+           "corrupt_packet"]
+
+
+@pytest.mark.parametrize("kind", PLANNED)
+def test_the_planning_pass_in_parts_equals_one_pass(kind, corpus):
+    """Real files (packed B-frames, MPEG-TS with an offset, VFR, an edit list, a corrupt packet): the planning pass
+    decoded in time ranges, each from the reader's exact seek, joins into the one-pass plan, frame for frame."""
+    from mono2stereo_conv.cluster.driver import join_plan, plan_file, plan_part
+    from mono2stereo_conv.cluster.units import scan_ranges
+
+    src = corpus.path(kind)
+    cfg = lossless_config(src)  # any config: the plan reads the temporal and depth batch settings only
+    one = plan_file(str(src), cfg, 6)
+    with open_input(src) as reader:
+        ranges = scan_ranges(reader.info, 3)
+    assert len(ranges) == 3
+    parts = [plan_part(str(src), cfg, start, end) for start, end in ranges]
+    assert all(part["pts"] for part in parts)  # every range holds frames
+    assert join_plan(parts, cfg, 6) == one
+
+
+def test_a_cluster_job_plans_in_parts_and_gives_the_single_run(tmp_path, monkeypatch):
+    src, depth = shots_clip(tmp_path / "film", 28, (6, 13, 14, 21), audio=False)
+    cfg = lossless_config(depth)
+    assert convert_file(src, tmp_path / "single" / "film.mkv", cfg, progress=False).status == "ok"
+    plans = {}
+    for parts in (1, 4):
+        out = tmp_path / f"parts{parts}" / "film.mkv"
+        driver = ClusterDriver(FakeRay(), cfg, unit_frames=6, progress=False, keep_work=True, plan_parts=parts)
+        submitted = []
+        real_submit = driver._submit
+        monkeypatch.setattr(driver, "_submit", lambda ref, job, kind, number=-1: (submitted.append(kind),
+                                                                                  real_submit(ref, job, kind, number)))
+        report = driver.run([(src, out)])[0]
+        assert report.status == "ok", report.message
+        plans[parts] = json.loads((out.parent / ".film.mkv.m2s-work" / "plan.json").read_text())
+        assert submitted.count("part") == (0 if parts == 1 else 4) and submitted.count("plan") == (parts == 1)
+        a, b = decoded_frames(tmp_path / "single" / "film.mkv"), decoded_frames(out)
+        assert len(a) == 28 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert plans[1] == plans[4]
+
+
+def test_the_planning_pass_is_split_only_over_nodes(corpus, monkeypatch):
+    """On one machine the decoder's threads already use every core: one pass. Over nodes: one range per node,
+    at most one per ``PLAN_PART_FRAMES`` frames; an image sequence is never split."""
+    from mono2stereo_conv.cluster import driver as driver_module
+
+    src = corpus.path("h264_mkv")
+    cfg = lossless_config(src)
+    monkeypatch.setattr(driver_module, "PLAN_PART_FRAMES", 5)
+    assert len(driver_module.plan_ranges(src, cfg, None, nodes=1)) == 1
+    assert len(driver_module.plan_ranges(src, cfg, None, nodes=3)) == 3
+    with open_input(src) as reader:
+        frames = reader.info.frame_count
+    assert len(driver_module.plan_ranges(src, cfg, None, nodes=1000)) == -(-frames // 5)
+    assert len(driver_module.plan_ranges(src, cfg, 2, nodes=1)) == 2  # asked for explicitly
+    assert driver_module._node_count(FakeRay()) == 1

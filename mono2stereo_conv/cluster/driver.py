@@ -1,6 +1,7 @@
 """The driver of a cluster job: plans every file, spreads the units over Ray workers, verifies seams, joins.
 
-Per file, as Ray tasks: one decode-only planning pass (:func:`~.units.plan_units`), one task per unit
+Per file, as Ray tasks: a decode-only planning pass (:func:`plan_part`, in ``plan_parts`` time ranges decoded in
+parallel and joined by :func:`join_plan`; one pass, :func:`plan_file`, when they do not join), one task per unit
 (:func:`~.worker.convert_unit`; a killed worker's unit is re-run by Ray's task retry), and the final join
 (:func:`~mono2stereo_conv.io.join.join_segments` over every unit's segments, in order). The driver only
 submits, waits and bookkeeps; the work folder beside each output (``Manifest.open``) holds ``plan.json``, the
@@ -19,35 +20,73 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import ConvertConfig
-from ..engine import FileReport, completeness, output_plan_for, validate_paths, write_output
+from ..engine import FileReport, completeness_of, output_plan_for, validate_paths, write_output
 from ..errors import InputError, M2SError
 from ..manifest import Manifest
 from ..planner import output_paths
 from ..util import replace_durably
-from .units import Unit, plan_units
+from .units import Unit, scan, scan_ranges, units_of_scan
 from .worker import UnitResult, convert_unit, read_entry, segment_paths
 
 log = logging.getLogger(__name__)
 PLAN_VERSION = 2
 DEFAULT_UNIT_FRAMES = 1200
+PLAN_PART_FRAMES = 3000  # the planning pass is cut into time ranges of about this many frames
 POLL_SECONDS = 0.5
 
 
 # -- what the workers run ------------------------------------------------------------------------------------
-def plan_file(src: str, cfg: ConvertConfig, unit_frames: int) -> dict:
-    """The planning pass of one input: frame total, units, decode errors (JSON-able)."""
+def plan_part(src: str, cfg: ConvertConfig, start_pts: int | None, end_pts: int | None) -> dict:
+    """The planning pass over the frames with ``start_pts <= pts < end_pts`` (None: from the first frame / to the
+    last): cut-probe histograms, pts, decode errors and lost frames, and the source's info. The reader's exact seek
+    presents the frames from ``start_pts`` on as the uninterrupted decode does, so the parts join frame for frame."""
     from ..io.reader import VideoReader, open_input
 
     reader = open_input(src, deinterlace=cfg.input.deinterlace)
     try:
-        total, units = plan_units(reader.frames(), cfg, unit_frames)
+        histograms, pts = scan(reader.frames(start_pts=start_pts), end_pts)
     finally:
         reader.close()
-    video = isinstance(reader, VideoReader)
-    status, warnings, message = completeness(reader, total)
+    return {"histograms": histograms, "pts": pts, "decode_errors": list(reader.decode_errors),
+            "lost": getattr(reader, "lost_frames", 0), "info": reader.info, "video": isinstance(reader, VideoReader)}
+
+
+def join_plan(parts: Sequence[dict], cfg: ConvertConfig, unit_frames: int) -> dict | None:
+    """The plan of a film from its planning parts in order (JSON-able: frame total, units, decode errors, status);
+    None when the parts do not join (a part repeats or skips past its successor's first frame)."""
+    for before, after in zip(parts[:-1], parts[1:], strict=True):
+        if before["pts"] and after["pts"] and not before["pts"][-1] < after["pts"][0]:
+            return None
+    histograms = [h for part in parts for h in part["histograms"]]
+    pts = [p for part in parts for p in part["pts"]]
+    total, units = units_of_scan(histograms, pts, cfg, unit_frames)
+    errors = [e for part in parts for e in part["decode_errors"]]
+    info = parts[0]["info"]
+    status, warnings, message = completeness_of(info, errors, sum(part["lost"] for part in parts), total)
     return {"version": PLAN_VERSION, "unit_frames": unit_frames, "total": total,
-            "units": [u.to_dict() for u in units], "decode_errors": list(reader.decode_errors),
-            "status": status, "warnings": list(reader.info.warnings) + warnings, "message": message, "video": video}
+            "units": [u.to_dict() for u in units], "decode_errors": errors, "status": status,
+            "warnings": list(info.warnings) + warnings, "message": message, "video": parts[0]["video"]}
+
+
+def plan_file(src: str, cfg: ConvertConfig, unit_frames: int) -> dict:
+    """The planning pass of one input in one piece (see :func:`join_plan`)."""
+    return join_plan([plan_part(src, cfg, None, None)], cfg, unit_frames)
+
+
+def plan_ranges(src: Path, cfg: ConvertConfig, parts: int | None,
+                nodes: int) -> list[tuple[int | None, int | None]]:
+    """The pts ranges of the planning pass of ``src``: ``parts`` of them, or (None) one per ``PLAN_PART_FRAMES``
+    frames, at most one per node (on one machine the decoder's threads already use every core: the parts would
+    only add their seek margins); one for an image sequence or a source without a duration."""
+    from ..io.reader import VideoReader, open_input
+
+    with open_input(src, deinterlace=cfg.input.deinterlace) as reader:
+        if not isinstance(reader, VideoReader):
+            return [(None, None)]
+        info = reader.info
+    if parts is None:
+        parts = min(nodes, -(-(info.frame_count or 0) // PLAN_PART_FRAMES))
+    return scan_ranges(info, max(1, parts))
 
 
 def _run_unit(src: str, dst: str, cfg: ConvertConfig, unit: dict, work: str, state: dict | None,
@@ -102,6 +141,7 @@ class _Job:
     plan: dict | None = None
     units: list[Unit] = field(default_factory=list)
     results: dict[int, UnitResult] = field(default_factory=dict)
+    parts: list[dict | None] = field(default_factory=list)  # the planning parts received so far
     reused: int = 0
     reseeded: int = 0
     verified: int = 0
@@ -121,20 +161,25 @@ class ClusterDriver:
         resume: reuse the plans and finished units of interrupted jobs.
         unit_frames: about this many frames per unit.
         cpus_per_unit: CPUs each unit task asks Ray for.
+        plan_parts: how many time ranges the planning pass of each file is decoded in, in parallel, spread over the
+            nodes (None: one per ``PLAN_PART_FRAMES`` frames, at most one per node of the cluster).
         on_report: called with each file's :class:`FileReport` as it finishes.
         keep_work: keep the work folders (debugging).
     """
 
     def __init__(self, ray, cfg: ConvertConfig, *, resume: bool = False, skip_existing: bool = False,
                  unit_frames: int = DEFAULT_UNIT_FRAMES, cpus_per_unit: float = 1, progress: bool = True,
-                 on_report: Callable[[FileReport], None] | None = None, keep_work: bool = False):
+                 on_report: Callable[[FileReport], None] | None = None, keep_work: bool = False,
+                 plan_parts: int | None = None):
         if unit_frames < 1:
             raise ValueError(f"unit_frames must be >= 1, got {unit_frames}")
         self.ray, self.cfg = ray, _absolute_paths(cfg)
         self.resume, self.skip_existing, self.unit_frames = resume, skip_existing, unit_frames
         self.show_progress, self.on_report, self.keep_work = progress, on_report or (lambda r: None), keep_work
         self.resources = unit_resources(self.cfg, ray.cluster_resources().get("GPU", 0), cpus_per_unit)
+        self.plan_parts = plan_parts
         self._plan_fn = ray.remote(num_cpus=1)(plan_file)
+        self._part_fn = ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(plan_part)
         self._unit_fn = ray.remote(max_retries=3, retry_exceptions=False)(_run_unit).options(**self.resources)
         self._join_fn = ray.remote(num_cpus=1)(_join)
         self._progress = ray.remote(num_cpus=0)(_Progress).remote()
@@ -181,8 +226,31 @@ class ClusterDriver:
                 self._fail(job, exc)
                 return job.report
         else:
-            self._submit(self._plan_fn.remote(str(src), self.cfg, self.unit_frames), job, "plan")
+            try:
+                self._submit_plan(job)
+            except M2SError as exc:
+                self._fail(job, exc)
+                return job.report
         return job
+
+    def _submit_plan(self, job: _Job) -> None:
+        ranges = plan_ranges(job.src, self.cfg, self.plan_parts, _node_count(self.ray))
+        if len(ranges) == 1:
+            self._submit(self._plan_fn.remote(str(job.src), self.cfg, self.unit_frames), job, "plan")
+            return
+        job.parts = [None] * len(ranges)
+        for number, (start, end) in enumerate(ranges):
+            self._submit(self._part_fn.remote(str(job.src), self.cfg, start, end), job, "part", number)
+
+    def _joined(self, job: _Job) -> None:
+        """Every planning part is in: the plan, or one pass of the whole file when the parts do not join."""
+        plan = join_plan(job.parts, self.cfg, self.unit_frames)
+        job.parts = []
+        if plan is None:
+            log.info("%s: the planning parts do not join; planning in one pass", job.src)
+            self._submit(self._plan_fn.remote(str(job.src), self.cfg, self.unit_frames), job, "plan")
+        else:
+            self._planned(job, plan, fresh=True)
 
     def _saved_plan(self, job: _Job) -> dict | None:
         try:
@@ -261,6 +329,10 @@ class ClusterDriver:
     def _handle(self, job: _Job, kind: str, number: int, value) -> bool:
         if kind == "plan":
             self._planned(job, value, fresh=True)
+        elif kind == "part":
+            job.parts[number] = value
+            if all(part is not None for part in job.parts):
+                self._joined(job)
         elif kind in ("unit", "reseed"):
             job.results[number] = UnitResult(**value)
             if kind == "reseed" or len(job.results) == len(job.units):
@@ -293,6 +365,12 @@ class ClusterDriver:
         job.report.message = str(cause) if isinstance(cause, M2SError) else f"{type(cause).__name__}: {cause}"
         job.report.seconds = time.perf_counter() - job.started
         log.debug("cluster job %s failed", job.src, exc_info=exc)
+
+
+def _node_count(ray) -> int:
+    """The cluster's live nodes (1 when the ``ray`` module cannot say)."""
+    nodes = getattr(ray, "nodes", None)
+    return max(1, sum(1 for node in nodes() if node.get("Alive"))) if nodes else 1
 
 
 def same_seam(seam: dict, before: dict) -> bool:

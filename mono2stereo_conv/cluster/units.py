@@ -73,13 +73,26 @@ def shot_starts(histograms: Sequence, threshold: float) -> list[int]:
     return [i for i, h in enumerate(histograms) if detector.detect(h)[1]]
 
 
-def scan(frames: Iterator) -> tuple[list, list[int | None]]:
-    """The decode-only pass: the cut-probe histogram and the pts of every frame, in display order."""
+def scan(frames: Iterator, end_pts: int | None = None) -> tuple[list, list[int | None]]:
+    """The decode-only pass: the cut-probe histogram and the pts of every frame, in display order (up to the first
+    frame at ``end_pts`` or later, when given)."""
     histograms, pts = [], []
     for frame in frames:
+        if end_pts is not None and frame.pts is not None and frame.pts >= end_pts:
+            break
         histograms.append(probe_histogram(frame_probe(frame.rgb)))
         pts.append(frame.pts)
     return histograms, pts
+
+
+def scan_ranges(info, parts: int) -> list[tuple[int | None, int | None]]:
+    """``parts`` consecutive pts ranges [start, end) covering the stream (None: its first / last frame), of equal
+    duration: the planning pass in pieces. One range when the source has no duration or time base."""
+    if parts <= 1 or not info.duration or not info.time_base:
+        return [(None, None)]
+    first = info.start_time or 0.0
+    edges = [round((first + k * info.duration / parts) / info.time_base) for k in range(1, parts)]
+    return list(zip([None, *edges], [*edges, None], strict=True))
 
 
 def _spans(total: int, starts: Sequence[int], unit_frames: int) -> list[tuple[int, int]]:
@@ -125,7 +138,12 @@ def split_units(total: int, starts: Sequence[int], *, unit_frames: int, batch: i
 
 def plan_units(frames: Iterator, cfg: ConvertConfig, unit_frames: int) -> tuple[int, list[Unit]]:
     """Scan ``frames`` (the whole film, decoded) and split it: (frame total, units)."""
-    histograms, pts = scan(frames)
+    return units_of_scan(*scan(frames), cfg, unit_frames)
+
+
+def units_of_scan(histograms: Sequence, pts: Sequence[int | None], cfg: ConvertConfig,
+                  unit_frames: int) -> tuple[int, list[Unit]]:
+    """The units of a scanned film (every frame's cut-probe histogram and pts, in display order)."""
     starts = shot_starts(histograms, cfg.temporal.cut_threshold)
     units = split_units(len(histograms), starts, unit_frames=unit_frames, batch=max(1, cfg.depth.batch_size),
                         window=cfg.temporal.window if cfg.temporal.enabled else 1,
