@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,6 +43,9 @@ from skimage import data
 from skimage.metrics import peak_signal_noise_ratio
 
 from mono2stereo_conv.synthesis import fast_fill, forward_warp
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from middlebury import motorcycle_disparity  # noqa: E402
 
 SCALE = 1.02  # the second frame's disparity gain
 REPO = Path(__file__).resolve().parents[1]
@@ -73,17 +77,8 @@ class Pair:
 
 
 def densify(ground_truth: np.ndarray) -> np.ndarray:
-    """GT disparity with non-finite = unknown -> finite: each unknown pixel takes the farther (smaller) of its
-    nearest known neighbours in the row (a row with none known keeps 0)."""
-    known = np.isfinite(ground_truth)
-    height, width = ground_truth.shape
-    cols = np.arange(width)[None, :]
-    left_col = np.maximum.accumulate(np.where(known, cols, -1), axis=1)
-    right_col = np.minimum.accumulate(np.where(known, cols, width)[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(height)[:, None].repeat(width, 1)
-    from_left = np.where(left_col >= 0, ground_truth[rows, np.clip(left_col, 0, width - 1)], np.inf)
-    from_right = np.where(right_col < width, ground_truth[rows, np.clip(right_col, 0, width - 1)], np.inf)
-    dense = np.where(known, ground_truth, np.minimum(from_left, from_right))
+    """GT disparity with non-finite = unknown -> finite (see ``tests/middlebury.py``; a row with none known is 0)."""
+    dense, _ = motorcycle_disparity(ground_truth)
     return np.where(np.isfinite(dense), dense, 0.0).astype(np.float32)
 
 

@@ -17,6 +17,8 @@ import torch
 from skimage import data
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
+from middlebury import motorcycle_disparity  # also imported from here by test_fill and test_steadiness
+
 from mono2stereo_conv.synthesis import forward_warp
 from mono2stereo_conv.synthesis.warp import DEFAULT_EDGE_THRESHOLD
 
@@ -89,21 +91,6 @@ def slanted_scene(height: int = 6, width: int = 96, offset: float = 40.0, gradie
     near_edge = (np.abs(xs - first_edge) <= 1.5) | (np.abs(xs - last_edge) <= 1.5 * stretch)
     return Scene(np.clip(np.round(left), 0, 255).astype(np.uint8), disparity, right, holes,
                  np.zeros_like(holes), near_edge)
-
-
-def motorcycle_disparity(ground_truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Middlebury GT (+inf = unknown) -> finite disparity for warping (unknown takes the farther row neighbour)
-    and the mask of known pixels."""
-    known = np.isfinite(ground_truth)
-    height, width = ground_truth.shape
-    cols = np.arange(width)[None, :]
-    left_col = np.maximum.accumulate(np.where(known, cols, -1), axis=1)
-    right_col = np.minimum.accumulate(np.where(known, cols, width)[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(height)[:, None].repeat(width, 1)
-    from_left = np.where(left_col >= 0, ground_truth[rows, np.clip(left_col, 0, width - 1)], np.inf)
-    from_right = np.where(right_col < width, ground_truth[rows, np.clip(right_col, 0, width - 1)], np.inf)
-    filled = np.where(known, ground_truth, np.minimum(from_left, from_right))
-    return filled.astype(np.float32), known
 
 
 # ----------------------------------------------------------------------------------------------------- the tests
