@@ -341,6 +341,14 @@ def _network_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def _bar_class(progress: bool):
+    """tqdm's own class when a bar is asked for: the hub's default bar turns itself off when stderr is no terminal
+    (a piped or logged ``m2s weights download`` showed none)."""
+    from tqdm.auto import tqdm as _tqdm
+
+    return _tqdm if progress else _silent_tqdm()
+
+
 def _silent_tqdm():
     from tqdm.auto import tqdm as _tqdm
 
@@ -371,7 +379,7 @@ def _download(entry: WeightFile, revision: str, root: Path | None, cache_dir, pr
               f"licence: {entry.license}", file=sys.stderr)
     try:
         return Path(hf_hub_download(entry.repo_id, entry.filename, revision=revision, cache_dir=cache_dir,
-                                    tqdm_class=None if progress else _silent_tqdm()))
+                                    tqdm_class=_bar_class(progress)))
     except network as exc:
         reason = f"download failed: {type(exc).__name__}: {exc}"
         raise WeightsError(_missing_message(entry, root, reason, revision) + _pin_note(entry, revision)) from exc

@@ -32,3 +32,19 @@ def tiny_setup(tmp_path, monkeypatch):
     monkeypatch.setenv("M2S_SKIP_VERIFY", "1")  # the tiny files do not have the released sizes
     monkeypatch.setenv("M2S_CACHE_DIR", str(tmp_path / "cache"))
     return weights_dir, spec_path
+
+
+@pytest.fixture()
+def progress_env(tmp_path):
+    """The environment of a user's ``m2s`` subprocess: progress bars on (no ``TQDM_DISABLE``; tqdm reads it at
+    import, so only a fresh process gets its bars back), this checkout first on ``PYTHONPATH``, and the caches
+    (``M2S_CACHE_DIR``, ``HF_HOME``) in the test's folder."""
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[1])
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TQDM_")}
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
+    env["M2S_CACHE_DIR"] = str(tmp_path / "m2s-cache")
+    env["HF_HOME"] = str(tmp_path / "hf-home")
+    env.pop("HF_HUB_CACHE", None)
+    return env
