@@ -10,7 +10,7 @@ from mono2stereo_conv.config import build_config
 from mono2stereo_conv.engine import convert_file
 from mono2stereo_conv.errors import ConfigError
 
-from media import depth_ramp, first_times, make_depth_video, make_video, packet_payloads, relative_pts, video_pts
+from media import decoded_frames, depth_ramp, first_times, make_depth_video, make_video, packet_payloads, relative_pts, video_pts
 
 W, H = 64, 48
 
@@ -48,14 +48,17 @@ def test_frames_timestamps_and_audio_preserved(clip, tmp_path, ext):
     with av.open(str(dst)) as c:
         vs = c.streams.video[0]
         assert (vs.codec_context.width, vs.codec_context.height) == (2 * W, H)
-        out_a = c.streams.audio[0]
-        a_dur = float(out_a.duration * out_a.time_base) if out_a.duration else None
-    with av.open(str(src)) as c:
-        src_a = c.streams.audio[0]
-        src_dur = float(src_a.duration * src_a.time_base) if src_a.duration else None
-    if a_dur is not None and src_dur is not None:
-        assert abs(a_dur - src_dur) < 1 / 24
+    assert abs(_audio_extent(dst) - _audio_extent(src)) < 1 / 24  # the whole soundtrack, as long as the source's
 
+
+def _audio_extent(path) -> float:
+    """Seconds from the first audio packet's start to the last one's end, as demuxed (always known, unlike the
+    stream's optional duration field)."""
+    with av.open(str(path)) as c:
+        packets = [p for p in c.demux(c.streams.audio[0]) if p.pts is not None and p.size]
+    assert packets, f"{path}: no audio packets"
+    first, last = min(packets, key=lambda p: p.pts), max(packets, key=lambda p: p.pts)
+    return float((last.pts + last.duration - first.pts) * last.time_base)
 
 def test_vfr_timestamps_preserved(tmp_path):
     src = tmp_path / "vfr.mkv"
@@ -144,15 +147,40 @@ def test_two_stream_mkv_and_split_files(clip, tmp_path):
     assert len(video_pts(left)) == len(video_pts(right)) == 12
 
 
-def test_odd_dimensions_are_padded_not_cropped(tmp_path):
+@pytest.mark.parametrize(("layout", "size"), [("sbs-full", (130, 50)), ("tb-full", (66, 98)),
+                                              ("sbs-half", (64, 50)), ("anaglyph", (66, 50))])
+def test_odd_dimensions_are_padded_not_cropped(tmp_path, layout, size):
+    """A 65x49 source (4:4:4, as odd sizes are encoded) into 4:2:0: one replicated row/column pads each odd side of
+    the packed picture; every source row and column is kept (the left eye is the input)."""
     src = tmp_path / "odd.mkv"
-    make_video(src, n_frames=6, width=64, height=48, audio=False)
+    make_video(src, n_frames=6, width=65, height=49, audio=False, pix_fmt="yuv444p")
     depth = tmp_path / "d.mkv"
     make_depth_video(depth, depth_ramp(63, 47, 6))  # any depth resolution is accepted
     dst = tmp_path / "out.mkv"
-    rep = convert_file(src, dst, _cfg(depth, layout="sbs-half"), progress=False)
+    rep = convert_file(src, dst, _cfg(depth, layout=layout), progress=False)
     assert rep.status == "ok", rep.message
+    with av.open(str(dst)) as c:
+        vs = c.streams.video[0]
+        assert (vs.width, vs.height) == size
+        assert vs.sample_aspect_ratio in (None, 1)  # square pixels kept: padding, no rescale
+    out, source = _luma(dst), _luma(src)
+    assert out.shape[0] == source.shape[0] == 6
+    if layout in ("sbs-full", "tb-full"):  # the left eye at full resolution, from (0, 0)
+        left = out[:, :49, :65]
+        error = np.abs(left - source).mean()
+        # a crop, or a shift by one row/column (a pad before the picture), would be far off
+        assert error < 2 and error < 0.5 * np.abs(left[:, :, 1:] - source[:, :, :-1]).mean()
+        assert error < 0.5 * np.abs(left[:, 1:] - source[:, :-1]).mean()
+    if size[1] % 49:
+        assert np.abs(out[:, -1] - out[:, -2]).mean() < 1  # the padded row repeats the last one
+    if size[0] % 65 and layout != "sbs-half":
+        assert np.abs(out[:, :, -1] - out[:, :, -2]).mean() < 1  # the padded column repeats the last one
 
+
+def _luma(path) -> np.ndarray:
+    """The Y planes of every frame (4:2:0 blurs the chroma edges; the luma keeps the source's pixels)."""
+    with av.open(str(path)) as c:
+        return np.array([f.to_ndarray(format="gray") for f in c.decode(c.streams.video[0])], dtype=float)
 
 def test_image_folder_input(tmp_path):
     import cv2
@@ -171,6 +199,12 @@ def test_image_folder_input(tmp_path):
     rep = convert_file(frames, dst, _cfg(depth), progress=False)
     assert rep.status == "ok", rep.message
     assert len(video_pts(dst)) == 4
+    # the left eye of frame i is image i (name order), not another one of the folder
+    lefts = np.array(decoded_frames(dst), dtype=int)[:, :, :W]
+    images = [pattern(i, W, H).astype(int) for i in range(4)]
+    errors = np.array([[np.abs(left - image).mean() for image in images] for left in lefts])
+    assert np.all(np.diag(errors) < 10), errors  # 4:2:0 chroma on the blocks
+    assert np.all(np.diag(errors)[:, None] < 0.7 * (errors + 1e9 * np.eye(4))), errors
 
 
 # --- bad input -----------------------------------------------------------------------------------------
@@ -209,24 +243,73 @@ def test_errors_are_clear(clip, tmp_path):
     assert rep.status == "failed" and "too small" in rep.message
 
 
+def test_output_under_a_file_is_refused(clip, tmp_path):
+    src, depth = clip
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rep = convert_file(src, blocker / "sub" / "o.mkv", _cfg(depth), progress=False)
+    assert rep.status == "failed" and "cannot create output folder" in rep.message
+    assert blocker.read_text() == "x"
+
+
 def test_unwritable_output_folder(clip, tmp_path):
+    """A folder the converting user may not write: one clear message, nothing written there. Root (as on CI) may
+    write anywhere, so there the conversion runs in a forked child that has dropped to ``nobody`` (after one
+    conversion in this process, so that every lazy import is already loaded)."""
     import os
+    import shutil
+    import tempfile
+    from pathlib import Path
 
     src, depth = clip
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
+    work = Path(tempfile.mkdtemp(prefix="m2s-perm-"))  # pytest's folder is root-only: nobody could not read it
     try:
-        if os.access(ro, os.W_OK):  # running as root: permissions are not enforced; use a path under a file
-            blocker = tmp_path / "file"
-            blocker.write_text("x")
-            target = blocker / "sub" / "o.mkv"
-        else:
-            target = ro / "o.mkv"
-        rep = convert_file(src, target, _cfg(depth), progress=False)
-        assert rep.status == "failed" and ("cannot create" in rep.message or "not writable" in rep.message)
+        work.chmod(0o755)
+        for f in (src, depth):
+            shutil.copy(f, work / f.name)
+            (work / f.name).chmod(0o644)
+        ro = work / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        cfg = _cfg(work / depth.name)
+        assert convert_file(work / src.name, tmp_path / "warm.mkv", cfg, progress=False).status == "ok"
+
+        def attempt():
+            rep = convert_file(work / src.name, ro / "o.mkv", cfg, progress=False)
+            return {"status": rep.status, "message": rep.message, "listing": sorted(os.listdir(ro))}
+
+        got = _as_nobody(attempt) if os.geteuid() == 0 else attempt()
+        assert got == {"status": "failed", "message": f"{ro}: output folder is not writable", "listing": []}, got
     finally:
-        ro.chmod(0o700)
+        shutil.rmtree(work)
+
+
+def _as_nobody(fn):
+    """``fn()`` (a JSON-able result) in a forked child running as the user ``nobody``."""
+    import json
+    import os
+    import pwd
+
+    nobody = pwd.getpwnam("nobody")
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: drop privileges for good, run, report, leave without pytest's teardown
+        code = 0
+        try:
+            os.close(read)
+            os.setgroups([])
+            os.setgid(nobody.pw_gid)
+            os.setuid(nobody.pw_uid)
+            payload = json.dumps(fn())
+        except BaseException as exc:  # noqa: BLE001 - reported to the parent
+            payload, code = json.dumps({"child error": repr(exc)}), 1
+        os.write(write, payload.encode())
+        os._exit(code)
+    os.close(write)
+    with os.fdopen(read, "rb") as pipe:
+        data = pipe.read()
+    os.waitpid(pid, 0)
+    return json.loads(data)
 
 
 def test_truncated_input_converts_what_decodes(tmp_path):
