@@ -47,11 +47,39 @@ def test_preview_of_a_clip_and_of_an_image(tmp_path):
     assert r.exit_code == 2 and "PNG" in r.output
 
 
+def _converted(clip, cfg) -> list:
+    """Every frame of ``clip`` as ``m2s convert`` renders it before packing (the same converter, from the start)."""
+    from mono2stereo_conv.converter import StereoConverter
+    from mono2stereo_conv.io.reader import open_input
+
+    reader = open_input(clip)
+    try:
+        converter = StereoConverter(cfg)
+        converter.start(reader.info)
+        return list(converter.process(reader.frames()))
+    finally:
+        reader.close()
+
+
 def test_preview_frame_is_the_conversions_frame(tmp_path):
+    """At a shot's first frame (and at the start) the preview is exactly the conversion's frame of that time:
+    the same pair and disparity, to the level. (Elsewhere only the EMA's memory of earlier frames differs.)"""
     clip, depth = tmp_path / "clip.mp4", tmp_path / "d.mkv"
-    make_video(clip, n_frames=12, width=W, height=H, audio=False)
-    make_depth_video(depth, depth_ramp(W, H, 12))
+    make_video(clip, n_frames=36, width=W, height=H, audio=False, cut_at=12)
+    maps = depth_ramp(W, H, 36)
+    maps[12:] = [np.ascontiguousarray(m[:, ::-1]) for m in maps[12:]]  # another scene after the cut
+    make_depth_video(depth, maps)
     cfg = build_config(overrides={"depth": {"source": "file", "path": str(depth)}, "device": "cpu"})
+    converted = _converted(clip, cfg)
+    assert len(converted) == 36
+    for at, index in ((0.0, 0), (0.5, 12)):
+        frame = render_frame(clip, cfg, at=at)
+        same = converted[index]
+        assert abs(frame.time - float(same.frame.time)) < 1e-9
+        np.testing.assert_array_equal(frame.left, same.left)
+        np.testing.assert_array_equal(frame.right, same.right)
+        np.testing.assert_array_equal(frame.disparity, same.disparity)
+    assert not np.array_equal(converted[12].right, converted[11].right)
     frame = render_frame(clip, cfg, at=0.25)
     assert abs(frame.time - 0.25) < 1 / 24 + 1e-9
     assert frame.left.shape == frame.right.shape == (H, W, 3)
