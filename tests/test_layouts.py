@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from mono2stereo_conv.layouts import pack, packed_size
-from mono2stereo_conv.layouts.anaglyph import DUBOIS_LEFT, DUBOIS_RIGHT, anaglyph
+from mono2stereo_conv.layouts.anaglyph import anaglyph
 
 
 def _pair(h=6, w=8):
@@ -34,29 +34,53 @@ def test_half_layouts_squeeze_each_eye():
 
 
 def test_anaglyph_methods():
-    left, right = _pair()
+    """Each channel of each method against an independent reference: OpenCV's BT.601 grey for the luma channels."""
+    import cv2
+
+    left, right = _pair(16, 24)
+    grey_left, grey_right = (cv2.cvtColor(v, cv2.COLOR_RGB2GRAY).astype(int) for v in (left, right))
     col = anaglyph(left, right, "color")
     assert np.array_equal(col[..., 0], left[..., 0]) and np.array_equal(col[..., 1:], right[..., 1:])
-    gray = anaglyph(left, right, "gray")
-    assert np.array_equal(gray[..., 1], gray[..., 2])
+    gray = anaglyph(left, right, "gray").astype(int)
+    assert np.abs(gray[..., 0] - grey_left).max() <= 1  # red: the left eye's grey
+    assert np.abs(gray[..., 1] - grey_right).max() <= 1 and np.abs(gray[..., 2] - grey_right).max() <= 1
     half = anaglyph(left, right, "half-color")
+    assert np.abs(half[..., 0].astype(int) - grey_left).max() <= 1
     assert np.array_equal(half[..., 1:], right[..., 1:])
 
 
-def test_dubois_is_computed_in_linear_light():
-    left = np.zeros((1, 1, 3), np.uint8)
-    left[..., 0] = 200
-    right = np.zeros((1, 1, 3), np.uint8)
-    lin = ((200 / 255 + 0.055) / 1.055) ** 2.4
-    red_lin = lin * DUBOIS_LEFT[0, 0]
-    red = 1.055 * red_lin ** (1 / 2.4) - 0.055
-    out = anaglyph(left, right, "dubois")
-    assert abs(int(out[0, 0, 0]) - round(red * 255)) <= 1
-    # the same matrix applied to gamma-encoded values would give a clearly different red
-    assert abs(int(out[0, 0, 0]) - round(200 * DUBOIS_LEFT[0, 0])) > 20
+# E. Dubois, "A projection method to generate anaglyph stereo images", ICASSP 2001; the red-cyan least-squares
+# matrices as published on his page (www.site.uottawa.ca/~edubois/anaglyph), applied to linear RGB
+PUBLISHED_LEFT = [[0.437, 0.449, 0.164], [-0.062, -0.062, -0.024], [-0.048, -0.050, -0.017]]
+PUBLISHED_RIGHT = [[-0.011, -0.032, -0.007], [0.377, 0.761, 0.009], [-0.026, -0.093, 1.234]]
+
+
+def _srgb_decode(v):
+    c = np.asarray(v, dtype=np.float64) / 255
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _srgb_encode(x):
+    x = np.clip(x, 0, 1)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055) * 255
+
+
+def test_dubois_is_the_published_matrices_in_linear_light():
+    left, right = _pair(16, 24)
+    linear = _srgb_decode(left) @ np.array(PUBLISHED_LEFT).T + _srgb_decode(right) @ np.array(PUBLISHED_RIGHT).T
+    want = _srgb_encode(linear)
+    out = anaglyph(left, right, "dubois").astype(float)
+    for channel in range(3):  # red, green and blue each
+        assert np.abs(out[..., channel] - want[..., channel]).max() <= 1, channel
+    # the same matrices applied to gamma-encoded values would give a clearly different red
+    red_left = np.zeros((1, 1, 3), np.uint8)
+    red_left[..., 0] = 200
+    black = np.zeros_like(red_left)
+    assert abs(int(anaglyph(red_left, black, "dubois")[0, 0, 0]) - round(200 * PUBLISHED_LEFT[0][0])) > 20
     white = np.full((2, 2, 3), 255, np.uint8)
     assert np.all(anaglyph(white, white, "dubois")[..., 1] >= 250)  # white stays near white in green
-    assert DUBOIS_RIGHT.shape == (3, 3)
+    deep = anaglyph(left.astype(np.uint16) * 257, right.astype(np.uint16) * 257, "dubois")
+    assert deep.dtype == np.uint16 and np.abs(deep / 257 - want).max() <= 1  # the 16-bit path: the same picture
 
 
 def test_pack_rejects_bad_inputs():
