@@ -125,7 +125,18 @@ def test_ten_bit_pictures_keep_more_than_256_levels(tmp_path):
         assert frame.format.name == "yuv420p10le"
         luma = frame.to_ndarray()[:16]  # the Y plane of yuv420p10le: (16, 1024) uint16
     assert len(np.unique(luma[8])) > 256
-    # 8-bit pictures on the 8-bit path: at most 256 levels
+    # 8-bit pictures on the 8-bit path: at most 256 levels (an 8-bit Y plane), and the ramp's levels are all there
+    settings8 = EncodeSettings(codec="libx265", crf=0, preset="ultrafast", pix_fmt="yuv420p", width=1024,
+                               height=16, time_base=Fraction(1, 24), rate=Fraction(24), colour=Colour(1, 1, 1, 1))
+    enc = SegmentEncoder(tmp_path / "seg8.mkv", settings8)
+    for i in range(2):
+        enc.encode([(img >> 8).astype(np.uint8)], i)
+    enc.close()
+    with av.open(str(tmp_path / "seg8.mkv")) as c:
+        frame = next(c.decode(video=0))
+        assert frame.format.name == "yuv420p"
+        luma8 = frame.to_ndarray()[:16]
+    assert luma8.dtype == np.uint8 and 200 < len(np.unique(luma8[8])) <= 256  # limited range: 220 levels
     with pytest.raises(ValueError, match="uint8 or uint16"):
         SegmentEncoder(tmp_path / "b.mkv", settings).encode([img.astype(np.float32)], 0)
 

@@ -214,7 +214,8 @@ def test_streams_without_decoder_are_recorded_not_fatal(corpus):
 def test_latin1_metadata_opens(corpus):
     reader, frames = read_all(corpus.path("latin1_title"))
     assert len(frames) == 25
-    assert reader._container.metadata["title"].startswith("Cafe")
+    # the two Latin-1 bytes (not UTF-8) become U+FFFD each; the rest of the title is kept, in order
+    assert reader._container.metadata["title"] == "Cafe \ufffd Noe \ufffd"
 
 
 @pytest.mark.parametrize("kind", ["tagged_mkv", "tagged_mp4"])
