@@ -214,9 +214,6 @@ def test_fov_needs_a_calibrated_dataset(tmp_path):
 
 
 def test_conversion_warp_gt_baseline(tmp_path):
-    synthesis = pytest.importorskip("mono2stereo_conv.synthesis")
-    if not hasattr(synthesis, "synthesize_view"):
-        pytest.skip("mono2stereo_conv.synthesis.synthesize_view has not landed")
     root = WRITERS["middlebury2014"](tmp_path / "mb")
     invoke(["conversion", root, "--method", "warp-gt", "--json", tmp_path / "w.json"])
     invoke(["conversion", root, "--method", "copy-left", "--json", tmp_path / "c.json"])

@@ -219,9 +219,13 @@ def test_each_layout_loads_and_is_detected(tmp_path, layout):
 def test_kitti_without_calibration_uses_documented_constants(tmp_path):
     root = write_kitti(tmp_path / "kitti", n=1, with_calib=False)
     sample = datasets.open_dataset(root / "training", "kitti2015")[0]  # the training folder itself also works
-    assert sample.focal_px == datasets.KITTI_DEFAULT_FOCAL_PX
-    assert sample.baseline == datasets.KITTI_DEFAULT_BASELINE_M
-    assert sample.meta["calibration"] == "default-constants"
+    # the rectified projections of cameras 2 and 3 as published in KITTI's raw-data calib_cam_to_cam.txt of
+    # 2011-09-26 (the day the KITTI 2015 constants come from): f = P2[0], B = (P2[3] - P3[3]) / f
+    p2 = [7.215377e02, 0, 6.095593e02, 4.485728e01, 0, 7.215377e02, 1.728540e02, 2.163791e-01, 0, 0, 1, 2.745884e-03]
+    p3 = [7.215377e02, 0, 6.095593e02, -3.395242e02, 0, 7.215377e02, 1.728540e02, 2.199936e00, 0, 0, 1, 2.729905e-03]
+    assert sample.focal_px == pytest.approx(p2[0], abs=1e-4)
+    assert sample.baseline == pytest.approx((p2[3] - p3[3]) / p2[0], abs=1e-4)
+    assert sample.baseline_unit == "m" and sample.meta["calibration"] == "default-constants"
 
 
 def test_single_scene_folder_is_a_dataset(tmp_path):

@@ -113,13 +113,22 @@ def test_conversion_metrics_check_inputs():
         metrics.conversion_metrics(image[:-1], image, image)
 
 
-def test_motorcycle_right_view_against_itself(motorcycle):
+def test_motorcycle_right_view_against_itself_and_a_noisy_copy(motorcycle):
+    import cv2
+
     left, right, _ = motorcycle
     values = metrics.conversion_metrics(right, right, left)
     assert (values.rmse, values.mae) == (0.0, 0.0)
     assert math.isinf(values.psnr)
     assert values.ssim == pytest.approx(1.0)
     assert values.siou == pytest.approx(1.0)
+    noise = np.random.default_rng(3).integers(-12, 13, right.shape)
+    noisy = np.clip(right.astype(int) + noise, 0, 255).astype(np.uint8)
+    values = metrics.conversion_metrics(noisy, right, left)
+    assert values.psnr == pytest.approx(cv2.PSNR(noisy, right), abs=1e-9)  # OpenCV's PSNR, peak 255
+    assert values.rmse == pytest.approx(255 / 10 ** (cv2.PSNR(noisy, right) / 20), rel=1e-9)
+    assert values.mae == pytest.approx(float(cv2.norm(noisy, right, cv2.NORM_L1)) / noisy.size, rel=1e-12)
+    assert 0.2 < values.ssim < 0.95 and values.siou < 1.0
 
 
 def simple_zbuffer_warp(left: np.ndarray, disparity: np.ndarray) -> np.ndarray:
@@ -143,13 +152,10 @@ def test_motorcycle_warped_left_view_against_the_real_right_view(motorcycle):
 
     left, right, disparity = motorcycle
     dense = fill_invalid_nearest(disparity)
-    try:
-        from mono2stereo_conv.synthesis import synthesize_view
-    except ImportError:
-        warped = simple_zbuffer_warp(left, dense)
-    else:
-        warped, holes = synthesize_view(left, dense, fill="fast")
-        assert 0.0 < holes.mean() < 0.25
+    from mono2stereo_conv.synthesis import synthesize_view
+
+    warped, holes = synthesize_view(left, dense, fill="fast")
+    assert 0.0 < holes.mean() < 0.25
     warp_scores = metrics.conversion_metrics(warped, right, left)
     copy_scores = metrics.conversion_metrics(left, right, left)
     assert warp_scores.rmse < 0.65 * copy_scores.rmse
