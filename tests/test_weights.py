@@ -169,34 +169,30 @@ def test_unreachable_hub_fails_after_one_probe_and_hub_logs_print_once(tmp_path,
 
 
 def test_failed_pinned_download_names_the_override(tmp_path, monkeypatch):
-    import huggingface_hub
-    from huggingface_hub.errors import RevisionNotFoundError
-
-    httpx2 = pytest.importorskip("httpx2")  # the HTTP client of the installed huggingface_hub
+    """A local Hub (tests/fake_hub.py) that does not know the pinned revision: huggingface_hub's own 404 handling,
+    whatever HTTP client it uses, becomes the message naming the override; the override is what is asked for."""
+    from fake_hub import FakeHub
+    from huggingface_hub import constants
 
     _online(monkeypatch)
     pinned = _fake_entry(revision="d" * 40)
-    seen = []
-
-    def probe(url, **kwargs):
-        seen.append(url)
-        response = httpx2.Response(404, request=httpx2.Request("HEAD", url))
-        raise RevisionNotFoundError("404 Client Error: Revision Not Found", response=response)
-
-    monkeypatch.setattr(huggingface_hub, "get_hf_file_metadata", probe)
-    with pytest.raises(WeightsError) as info:
-        weights.resolve(pinned, weights_dir=tmp_path, progress=False)
-    msg = str(info.value)
-    assert "d" * 40 in seen[0] and "is pinned" in msg
-    assert "M2S_REVISION_FAKE_MODEL=main" in msg and "--revision fake-model=" in msg
-    # the override is used for the request
-    monkeypatch.setenv("M2S_REVISION_FAKE_MODEL", "main")
-    with pytest.raises(WeightsError) as info:
-        weights.resolve(pinned, weights_dir=tmp_path, progress=False)
-    assert "/resolve/main/sub/model.bin" in seen[-1] and "is pinned" not in str(info.value)
-    with pytest.raises(WeightsError):
-        weights.resolve(pinned, weights_dir=tmp_path, progress=False, revision="e" * 40)
-    assert "e" * 40 in seen[-1]
+    with FakeHub({(pinned.repo_id, pinned.filename): b"weights"}, missing_revisions=("d" * 40, "e" * 40)) as hub:
+        monkeypatch.setattr(constants, "ENDPOINT", hub.endpoint)
+        monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE",
+                            hub.endpoint + "/{repo_id}/resolve/{revision}/{filename}")
+        with pytest.raises(WeightsError) as info:
+            weights.resolve(pinned, weights_dir=tmp_path, progress=False, cache_dir=tmp_path / "hub")
+        msg = str(info.value)
+        asked = lambda: [path for _, path in hub.requests if "/resolve/" in path]  # noqa: E731
+        assert "d" * 40 in asked()[0] and "is pinned" in msg and "RevisionNotFound" in msg
+        assert "M2S_REVISION_FAKE_MODEL=main" in msg and "--revision fake-model=" in msg
+        # the override is used for the request (and the local Hub has that revision)
+        monkeypatch.setenv("M2S_REVISION_FAKE_MODEL", "main")
+        got = weights.resolve(pinned, weights_dir=tmp_path, progress=False, cache_dir=tmp_path / "hub")
+        assert got.read_bytes() == b"weights" and "/resolve/main/sub/model.bin" in asked()[-1]
+        with pytest.raises(WeightsError, match="is pinned"):
+            weights.resolve(pinned, weights_dir=tmp_path, progress=False, revision="e" * 40)
+        assert "e" * 40 in asked()[-1]
 
 
 def test_programming_errors_are_not_reported_as_failed_downloads(tmp_path, monkeypatch):
