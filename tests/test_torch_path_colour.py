@@ -82,6 +82,7 @@ def test_yuv_frames_encode_as_given(tmp_path):
         yuv420p_frame(planes, "bt2020")
 
 
+@pytest.mark.cuda  # runs everywhere; on a GPU machine its NVENC branch is the one taken
 def test_encoder_opens_and_nvenc_preference():
     assert encoder_opens("libx264", 64, 48) is None
     settings = EncodeSettings(codec="libx264", crf=18, preset="fast", pix_fmt="yuv420p", width=256, height=128,
