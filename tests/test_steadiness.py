@@ -1,16 +1,14 @@
-"""Steadiness of the fast fill under a small depth change (shared/docs/steadiness.md), on Middlebury motorcycle and,
-when its files are on this machine, Middlebury 2006 Aloe.
+"""Steadiness of the fast fill under a small depth change (shared/docs/steadiness.md), on Middlebury motorcycle
+(scikit-image) and Middlebury 2006 Aloe (``tests/data/aloe``, OpenCV's ``samples/data`` copies).
 
 The measure lives in benchmarks/bench_steadiness.py (one definition for the benchmark and these guards); it is
-loaded from there by path. Aloe is not redistributed here: the Aloe test runs when ``M2S_ALOE_DIR`` (default
-``/tmp/aloe``) holds OpenCV's ``samples/data`` copies aloeL.jpg, aloeR.jpg, aloeGT.png, and is skipped otherwise;
-motorcycle is the guard that always runs.
+loaded from there by path. The tests assert properties against the row-copy reference fill, not today's figures;
+the comparison with iw3 (run outside this repository) is the benchmark's alone.
 """
 
 from __future__ import annotations
 
 import importlib.util
-import os
 import sys
 from pathlib import Path
 
@@ -19,8 +17,7 @@ import pytest
 from test_warp import motorcycle_disparity
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_steadiness.py"
-ALOE_DIR = Path(os.environ.get("M2S_ALOE_DIR", "/tmp/aloe"))
-ALOE_FILES = ("aloeL.jpg", "aloeR.jpg", "aloeGT.png")
+ALOE_DIR = Path(__file__).resolve().parent / "data" / "aloe"
 
 
 @pytest.fixture(scope="module")
@@ -47,28 +44,27 @@ def test_densified_disparity_is_the_warp_tests_one(bench, motorcycle):
     assert np.isfinite(motorcycle.disparity).all() and (~known).any()
 
 
-def test_fast_fill_is_steadier_than_iw3_and_keeps_its_quality(bench, motorcycle):
-    m = bench.measure(motorcycle, bench.fast)
-    iw3_steady, _, _, iw3_hole_psnr, iw3_full_psnr = bench.IW3_FIGURES["motorcycle"]
-    # Measured: steadiness 1.95 in the union holes (iw3 forward_fill 3.13, the first mirrored fill 3.90),
-    # 1.28 in our own holes; hole PSNR 17.00 dB (iw3 14.63); full PSNR 23.84 dB (iw3 22.19).
-    assert m["steady_in"] <= 3.1 < iw3_steady
-    assert m["steady_in"] == pytest.approx(1.95, abs=0.05)
-    assert m["steady_ours"] == pytest.approx(1.28, abs=0.05)
-    assert m["hole_psnr"] >= 16.5 > iw3_hole_psnr
-    assert m["full_psnr"] >= 23.8 > iw3_full_psnr
-    assert 0.8 <= m["steady_out"] <= 1.1  # outside the holes the figure measures the warp itself
+@pytest.fixture(scope="module", params=["motorcycle", "aloe"])
+def pair(request, bench, motorcycle):
+    if request.param == "motorcycle":
+        return motorcycle
+    aloe = bench.aloe(ALOE_DIR)
+    assert aloe.left.shape == (1110, 1282, 3) and aloe.iw3_holes.shape == aloe.disparity.shape
+    return aloe
 
 
-def test_row_copy_reference_is_less_steady_and_worse(bench, motorcycle):
-    fast = bench.measure(motorcycle, bench.fast)
-    reference = bench.measure(motorcycle, bench.row_copy_fill)
-    # Measured: 3.51 steadiness, 15.84 dB hole PSNR, 23.10 dB full PSNR for the nearest-background row copy.
-    assert reference["steady_in"] == pytest.approx(3.51, abs=0.03)
-    assert reference["hole_psnr"] == pytest.approx(15.84, abs=0.03)
-    assert reference["full_psnr"] == pytest.approx(23.10, abs=0.03)
-    assert fast["steady_in"] < reference["steady_in"] - 0.5
-    assert fast["hole_psnr"] > reference["hole_psnr"] + 0.5
+def test_fast_fill_is_steadier_and_better_than_the_row_copy(bench, pair):
+    """In the holes, the fast fill changes less under d -> 1.02 d than the nearest-background row copy does, by more
+    than the measure's own floor (its score outside the holes, where only the compensation's resampling acts), and
+    it is closer to the real right view there; outside the holes both are the same warp."""
+    fast = bench.measure(pair, bench.fast)
+    reference = bench.measure(pair, bench.row_copy_fill)
+    floor = max(fast["steady_out"], reference["steady_out"])
+    assert 0 < floor
+    assert fast["steady_in"] < reference["steady_in"] - floor
+    assert fast["steady_ours"] < reference["steady_ours"] - floor
+    assert fast["hole_psnr"] > reference["hole_psnr"] and fast["full_psnr"] > reference["full_psnr"]
+    assert fast["holes"] == reference["holes"] > 0
 
 
 def test_compensation_takes_the_far_side_at_holes(bench):
@@ -87,20 +83,3 @@ def test_a_fill_that_moves_with_the_depth_is_scored_as_unsteady(bench, motorcycl
 
     moving = bench.measure(motorcycle, by_column)
     assert moving["steady_ours"] > bench.measure(motorcycle, bench.fast)["steady_ours"] + 1.0
-
-
-@pytest.mark.skipif(not all((ALOE_DIR / name).exists() for name in ALOE_FILES),
-                    reason=f"Middlebury Aloe not found in {ALOE_DIR} (set M2S_ALOE_DIR)")
-def test_aloe_steadiness_and_quality(bench):
-    pair = bench.aloe(ALOE_DIR)
-    assert pair.iw3_holes is not None and pair.iw3_holes.shape == pair.disparity.shape
-    m = bench.measure(pair, bench.fast)
-    iw3_steady, _, _, iw3_hole_psnr, iw3_full_psnr = bench.IW3_FIGURES["aloe"]
-    # Measured: steadiness 0.30 in the union holes, 0.20 in our own holes (iw3 forward_fill 0.34 / 0.14); hole
-    # PSNR 18.59 dB (iw3 16.35); full PSNR 24.80 dB (iw3 23.10).
-    assert m["steady_in"] == pytest.approx(0.30, abs=0.03)
-    assert m["steady_ours"] == pytest.approx(0.20, abs=0.03)
-    assert m["steady_in"] <= 0.4 and m["steady_in"] < iw3_steady
-    assert m["hole_psnr"] >= 17.9 > iw3_hole_psnr
-    assert m["full_psnr"] >= 24.5 > iw3_full_psnr
-    assert 0.6 <= m["steady_out"] <= 0.9
