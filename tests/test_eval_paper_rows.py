@@ -8,6 +8,7 @@ production path (spec, weights resolution, EMWM merge, model, evaluation) is oth
 from __future__ import annotations
 
 import json
+import math
 import shlex
 
 import pytest
@@ -52,4 +53,6 @@ def test_paper_row_invocation_runs(tiny_world, row, command, tmp_path, monkeypat
     assert [m["method"] for m in methods] == names
     task = words[2]
     wanted = {"disparity": "epe", "fov": "fov_y_error_mean_deg", "structure": "pca_ssim", "conversion": "rmse"}[task]
-    assert all(isinstance(m["summary"][wanted], float) for m in methods)
+    values = [m["summary"][wanted] for m in methods]
+    low, high = {"disparity": (0, math.inf), "fov": (0, 180), "structure": (-1, 1), "conversion": (0, 255)}[task]
+    assert all(isinstance(v, float) and math.isfinite(v) and low <= v <= high for v in values), values

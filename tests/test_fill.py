@@ -140,9 +140,12 @@ def test_motorcycle_with_model_like_soft_depth():
     telea = cv2.inpaint(warped, holes.astype(np.uint8) * 255, 3, cv2.INPAINT_TELEA)
     fast_psnr = peak_signal_noise_ratio(right[known], filled[known], data_range=255)
     telea_psnr = peak_signal_noise_ratio(right[known], telea[known], data_range=255)
-    # Measured: 22.15 dB (fast) vs 21.94 dB (Telea) on every known pixel; without edge snapping the fast fill
-    # gets 21.10 dB.
-    assert fast_psnr >= telea_psnr + 0.1
+    # Measured: 22.19 dB (fast) vs 21.77 dB (Telea) on every known pixel; in the holes, the only pixels where the
+    # two fills differ, 16.87 vs 15.89 dB. Without edge snapping the fast fill gets 21.10 dB on every known pixel.
+    assert fast_psnr >= telea_psnr
+    in_holes = holes & known
+    assert peak_signal_noise_ratio(right[in_holes], filled[in_holes], data_range=255) >= \
+        peak_signal_noise_ratio(right[in_holes], telea[in_holes], data_range=255) + 0.5
     unsnapped, unsnapped_holes, unsnapped_order = forward_warp(left, soft, return_depth_order=True, snap_radius=0)
     hatched = fast_fill(unsnapped, unsnapped_holes, unsnapped_order)
     assert fast_psnr >= peak_signal_noise_ratio(right[known], hatched[known], data_range=255) + 0.5
