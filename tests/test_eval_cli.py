@@ -157,6 +157,16 @@ def test_structure(tmp_path, layout):
     invoke(["structure", root, "--tokens", tokens, "--channels-first", "--json", out / "s.json",
             "--plot", out / "s.png", "--figures", out / "fig"])
     payload = only_method(out / "s.json")
+    # each row is the PCA-SSIM of that sample's own tokens, read channels-first (a wrong file, order or axis would
+    # give another figure), and the summary is their mean
+    from mono2stereo_conv.eval import structural
+
+    rows = {row["name"]: row["pca_ssim"] for row in payload["samples"]}
+    for sample in dataset:
+        tokens_hwc = np.moveaxis(np.load(tokens / f"{sample.name}.npy"), 0, -1)
+        assert rows[sample.name] == pytest.approx(structural.pca_ssim(sample.left, tokens_hwc).ssim, abs=1e-12)
+    assert len(set(rows.values())) == len(rows) > 1
+    assert payload["summary"]["pca_ssim"] == pytest.approx(np.mean(list(rows.values())), abs=1e-12)
     assert -1.0 <= payload["summary"]["pca_ssim"] <= 1.0
     if layout == "middlebury2014":
         assert 0.0 <= payload["summary"]["boundary_f"] <= 1.0
