@@ -9,41 +9,20 @@ from __future__ import annotations
 
 from fractions import Fraction
 
-import av
 import numpy as np
 import pytest
 import torch
-
-from media import depth_ramp, make_depth_video, make_video
+from test_torch_path_colour import _convert
 
 pytestmark = [pytest.mark.cuda,
               pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device: the GPU path is not run")]
 
 
-def _convert(tmp_path, device, backend, layout):
-    from mono2stereo_conv.config import build_config
-    from mono2stereo_conv.engine import convert_file
-
-    src, depth = tmp_path / "in.mp4", tmp_path / "depth.mkv"
-    if not src.exists():
-        make_video(src, n_frames=8, width=64, height=48)
-        make_depth_video(depth, depth_ramp(64, 48, 8))
-    cfg = build_config(overrides={
-        "depth": {"source": "file", "path": str(depth)}, "temporal": {"window": 3}, "device": device,
-        "synthesis": {"backend": backend},
-        "output": {"codec": "libx264", "preset": "ultrafast", "crf": 0, "segment_frames": 3, "layout": layout}})
-    dst = tmp_path / f"out_{device}_{backend}_{layout}.mkv"
-    report = convert_file(src, dst, cfg, progress=False)
-    assert report.status == "ok", report.message
-    with av.open(str(dst)) as c:
-        return [f.to_ndarray() for f in c.decode(video=0)]
-
-
 @pytest.mark.parametrize("layout", ["sbs-full", "tb-half", "anaglyph"])
 def test_torch_backend_on_cuda_matches_numpy(tmp_path, layout):
     """Warp, fill, packing and colour conversion on the GPU: the lossless output is the CPU path's within a level."""
-    numpy_frames = _convert(tmp_path, "cpu", "numpy", layout)
-    cuda_frames = _convert(tmp_path, "cuda", "torch", layout)
+    numpy_frames = _convert(tmp_path, "numpy", layout)
+    cuda_frames = _convert(tmp_path, "torch", layout, device="cuda")
     assert len(cuda_frames) == len(numpy_frames) == 8
     for a, b in zip(numpy_frames, cuda_frames, strict=True):
         assert a.shape == b.shape and np.abs(a.astype(int) - b).max() <= 1

@@ -100,17 +100,17 @@ def test_encoder_opens_and_nvenc_preference():
     assert prefer_nvenc(svt, torch.device("cuda")) == (svt, None)  # no NVENC twin
 
 
-def _convert(tmp_path, backend, layout="sbs-full"):
+def _convert(tmp_path, backend, layout="sbs-full", device="cpu"):
     src = tmp_path / "in.mp4"
     depth = tmp_path / "depth.mkv"
     if not src.exists():
         make_video(src, n_frames=8, width=64, height=48)
         make_depth_video(depth, depth_ramp(64, 48, 8))
     cfg = build_config(overrides={
-        "depth": {"source": "file", "path": str(depth)}, "temporal": {"window": 3}, "device": "cpu",
+        "depth": {"source": "file", "path": str(depth)}, "temporal": {"window": 3}, "device": device,
         "synthesis": {"backend": backend},
         "output": {"codec": "libx264", "preset": "ultrafast", "crf": 0, "segment_frames": 3, "layout": layout}})
-    dst = tmp_path / f"out_{backend}_{layout}.mkv"
+    dst = tmp_path / f"out_{device}_{backend}_{layout}.mkv"
     report = convert_file(src, dst, cfg, progress=False)
     assert report.status == "ok", report.message
     with av.open(str(dst)) as c:
