@@ -82,9 +82,11 @@ def test_batch_of_three_files_equals_the_single_process_run(cluster, tmp_path, p
     for src in clips:
         single.update(single_run(src, tmp_path / "single" / f"{src.stem}.mkv", cfg, pictures, monkeypatch))
     jobs = [(src, tmp_path / "multi" / f"{src.stem}.mkv") for src in clips]
-    reports = convert_on_cluster(cfg, jobs, "local:2", unit_frames=6, progress=False)
-    assert [r.status for r in reports] == ["ok"] * 3, [r.message for r in reports]
-    assert [r.frames for r in reports] == [30, 30, 30]
+    clash = (clips[1], tmp_path / "multi" / "CLIP0.mkv")  # the output of clips[0] (ignoring case): refused
+    reports = convert_on_cluster(cfg, [*jobs, clash], "local:2", unit_frames=6, progress=False)
+    assert [r.status for r in reports] == ["ok"] * 3 + ["failed"], [r.message for r in reports]
+    assert "also the output of" in reports[3].message and not (tmp_path / "multi" / "CLIP0.mkv").exists()
+    assert [r.frames for r in reports] == [30, 30, 30, 0]
     multi = cluster_hooks.collect(pictures)
     assert len(multi) == len(single) and dict(multi) == single  # every picture, once, identical
     for src in clips:

@@ -362,7 +362,7 @@ def test_interrupt_message_names_resume(tmp_path, monkeypatch):
 
 
 def test_partial_output_is_marked_and_not_skipped(tmp_path):
-    from mono2stereo_conv.cli.convert import run_batch
+    from mono2stereo_conv.batch import run_batch
 
     full = tmp_path / "full.mkv"
     make_video(full, n_frames=40, width=64, height=48, audio=False)

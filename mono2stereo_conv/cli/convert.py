@@ -15,12 +15,8 @@ from click.core import ParameterSource
 from ..config import ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, ConvertConfig, build_config, load_preset
 from ..encoders import X264_PRESETS
 from ..errors import M2SError
-from ..naming import BATCH_STYLE, styled_path
 from ..naming import STYLES as NAME_STYLES
 from .common import USAGE_EXIT
-
-VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".m4v", ".ts", ".m2ts", ".mts", ".mpg", ".mpeg", ".wmv",
-                    ".flv", ".3gp", ".ogv", ".vob")
 
 # CLI parameter -> (config section, key); None section = a top-level key
 CONFIG_KEYS = {
@@ -160,23 +156,22 @@ _OPTIONS = [
 def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
             unit_frames, cpus_per_unit, **options):
     """Convert INPUTS (videos, images, folders) to stereo 3D video."""
+    from .. import batch
+
     cfg = _config(ctx, preset, options)
-    items, scanned = collect_inputs(inputs, recursive)
-    out = Path(output)
-    many = len(items) > 1 or scanned
-    if many and out.suffix:
-        raise click.UsageError(f"{out}: with several inputs or a folder, -o must be a folder (no extension)")
-    # a batch mirrors the input tree below OUT, one .mkv per input (Matroska holds every audio/subtitle codec),
-    # named so that players detect the layout; a file name the user typed is kept unless a style is asked for
-    o = cfg.output
-    style = o.name_style or (BATCH_STYLE if many else "none")
-    jobs = [(src, styled_path(out / rel.parent / f"{rel.stem if rel.suffix else rel.name}.mkv" if many else out,
-                              o.layout, style, o.anaglyph))
-            for src, rel in items]
+    try:
+        plan = batch.plan_batch(inputs, output, cfg, recursive=recursive)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    if plan.skipped:
+        click.echo(f"note: skipped {len(plan.skipped)} video(s) named as this tool's outputs (e.g. {plan.skipped[0]});"
+                   " name a file to convert it", err=True)
+    if not plan.jobs:
+        raise click.UsageError("no input videos left to convert")
     if cluster:
-        sys.exit(run_cluster(cfg, jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
+        sys.exit(run_cluster(cfg, plan.jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
                              skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
+    sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
 
 
 def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
@@ -200,83 +195,20 @@ def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertCon
         raise click.UsageError(str(exc)) from None
 
 
-def collect_inputs(inputs: tuple[str, ...], recursive: bool) -> tuple[list[tuple[Path, Path]], bool]:
-    """(input, path relative to its root) for every input, and whether a folder of videos was scanned.
-
-    A folder is scanned for videos (recursively with ``recursive``); a folder without videos is one input, an
-    image sequence.
-    """
-    items: list[tuple[Path, Path]] = []
-    scanned = False
-    for raw in inputs:
-        p = Path(raw)
-        if not p.is_dir():
-            items.append((p, Path(p.name)))
-            continue
-        pattern = "**/*" if recursive else "*"
-        vids = sorted(f for f in p.glob(pattern) if f.is_file() and f.suffix.lower() in VIDEO_EXTENSIONS
-                      and ".m2s-work" not in str(f))
-        if not vids:
-            items.append((p, Path(p.name)))
-        scanned = scanned or bool(vids)
-        items.extend((f, f.relative_to(p)) for f in vids)
-    return items, scanned
-
-
 def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool) -> int:
-    """Convert every (input, output) job with one loaded converter; returns the exit code.
+    """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code."""
+    from ..batch import run_batch as run
 
-    Inputs and outputs are checked first (a missing input is reported as such even when the weights are
-    missing too), then the models are loaded once, then the files are converted in order.
-    """
-    from tqdm.auto import tqdm
-
-    from ..converter import StereoConverter
-    from ..engine import convert_file
-
-    reports, todo = _precheck(cfg, jobs, skip_existing)
-    if todo:
-        converter = StereoConverter(cfg)
-        try:
-            converter.load()
-        except M2SError as exc:
-            click.echo(f"Error: {exc}", err=True)
-            return USAGE_EXIT
-    batch_bar = tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2)
     try:
-        for src, dst in todo:
-            rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
-            reports.append(rep)
-            _print_report(rep)
-            batch_bar.update(1)
+        reports = run(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=progress,
+                      on_report=_print_report)
+    except M2SError as exc:
+        click.echo(f"Error: {exc}", err=True)
+        return USAGE_EXIT
     except KeyboardInterrupt:
-        batch_bar.close()
         click.echo("interrupted: run the same command with --resume to continue", err=True)
         return 130
-    batch_bar.close()
     return _exit_code(reports)
-
-
-def _precheck(cfg: ConvertConfig, jobs, skip_existing: bool) -> tuple[list, list]:
-    """(reports of the jobs decided without converting: skipped or refused, the jobs left to convert)."""
-    from ..engine import FileReport, validate_paths
-    from ..io.join import read_status
-    from ..planner import output_paths
-
-    reports, todo = [], []
-    for src, dst in jobs:
-        # an output converted from a source that lost frames (PARTIAL) is converted again
-        if skip_existing and all(p.exists() and read_status(p) == "ok" for p in output_paths(dst, cfg)):
-            reports.append(FileReport(input=str(src), outputs=[str(dst)], status="skipped", message="output exists"))
-        else:
-            try:
-                validate_paths(Path(src), Path(dst), cfg)
-                todo.append((src, dst))
-                continue
-            except M2SError as exc:
-                reports.append(FileReport(input=str(src), outputs=[], status="failed", message=str(exc)))
-        _print_report(reports[-1])
-    return reports, todo
 
 
 def run_cluster(cfg: ConvertConfig, jobs, cluster: str, *, unit_frames: int, cpus_per_unit: float = 1,
@@ -306,11 +238,12 @@ def _print_report(rep) -> None:
 
 
 def _exit_code(reports) -> int:
-    failed = [r for r in reports if not r.ok]
-    if len(reports) > 1:
-        click.echo(f"{len(reports) - len(failed)} of {len(reports)} file(s) converted"
-                   + (f", {len(failed)} failed" if failed else ""))
-    return 1 if failed else 0
+    from ..batch import exit_code, summary_line
+
+    line = summary_line(reports)
+    if line:
+        click.echo(line)
+    return exit_code(reports)
 
 
-__all__ = ["collect_inputs", "convert", "run_batch", "run_cluster"]
+__all__ = ["convert", "run_batch", "run_cluster"]

@@ -19,11 +19,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..batch import output_done
 from ..config import ConvertConfig
 from ..engine import FileReport, completeness_of, output_plan_for, validate_paths, write_output
 from ..errors import InputError, M2SError
 from ..manifest import Manifest
-from ..planner import output_paths
 from ..util import replace_durably
 from .units import Unit, scan, scan_ranges, units_of_scan
 from .worker import UnitResult, convert_unit, read_entry, segment_paths
@@ -190,11 +190,14 @@ class ClusterDriver:
         """Convert every job; returns the reports in job order."""
         from tqdm.auto import tqdm
 
+        from ..batch import refuse_collisions
+
         reports: list[FileReport | None] = [None] * len(jobs)
+        refused = refuse_collisions(jobs, self.cfg)
         self._bar = tqdm(total=0, unit="frame", desc="cluster", dynamic_ncols=True, disable=not self.show_progress)
         try:
             for i, (src, dst) in enumerate(jobs):
-                job = self._start(i, Path(src).absolute(), Path(dst).absolute())
+                job = refused.get(i) or self._start(i, Path(src).absolute(), Path(dst).absolute())
                 if isinstance(job, FileReport):
                     reports[i] = job
                     self.on_report(job)
@@ -209,7 +212,7 @@ class ClusterDriver:
     # -- per file ----------------------------------------------------------------------------------------
     def _start(self, index: int, src: Path, dst: Path) -> _Job | FileReport:
         report = FileReport(input=str(src), outputs=[], status="failed")
-        if self.skip_existing and all(p.exists() for p in output_paths(dst, self.cfg)):
+        if self.skip_existing and output_done(dst, self.cfg):
             return FileReport(input=str(src), outputs=[str(dst)], status="skipped", message="output exists")
         try:
             report.outputs = [str(o) for o in validate_paths(src, dst, self.cfg)]
