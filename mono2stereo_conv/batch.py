@@ -20,7 +20,7 @@ from pathlib import Path
 
 from .config import ANAGLYPHS, LAYOUTS, ConvertConfig
 from .engine import FileReport
-from .errors import M2SError
+from .errors import M2SError, describe_unexpected
 from .naming import BATCH_STYLE, STYLES, styled_path, tag
 
 VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".m4v", ".ts", ".m2ts", ".mts", ".mpg", ".mpeg", ".wmv",
@@ -191,7 +191,8 @@ def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = 
 
     The jobs are prechecked (:func:`precheck`), then the models are loaded once (a
     :class:`~mono2stereo_conv.errors.WeightsError` propagates), then the files are converted in order, each report
-    passed to ``on_report`` as it is known. ``KeyboardInterrupt`` propagates (``resume=True`` continues).
+    passed to ``on_report`` as it is known; an unexpected exception (a bug) fails its file, not the batch.
+    ``KeyboardInterrupt`` propagates (``resume=True`` continues).
     """
     from tqdm.auto import tqdm
 
@@ -206,7 +207,10 @@ def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = 
     converter.load()
     with tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2) as bar:
         for src, dst in todo:
-            rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
+            try:
+                rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
+            except Exception as exc:  # noqa: BLE001 - a bug met by one file does not stop the batch
+                rep = FileReport(input=str(src), outputs=[], status="failed", message=describe_unexpected(exc))
             reports.append(rep)
             on_report(rep)
             bar.update(1)

@@ -50,3 +50,13 @@ class CheckpointMismatchError(WeightsError):
         if hint:
             parts.append(hint)
         super().__init__("; ".join(parts))
+
+
+def describe_unexpected(exc: BaseException) -> str:
+    """The one line for an exception that is not one of the package's errors (a bug); logs its traceback at debug
+    level (``m2s -v`` shows it)."""
+    import logging
+
+    logging.getLogger("mono2stereo_conv").debug("traceback of the unexpected error", exc_info=exc)
+    return (f"unexpected {type(exc).__name__}: {exc} (a bug: please report it with the output of the same command "
+            f"run as `m2s -v ...`, which shows the traceback)")

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import itertools
+import os
+import subprocess
+import sys
 from fractions import Fraction
 
 import numpy as np
@@ -162,3 +165,25 @@ def test_a_resumed_conversion_seeks_the_depth_file(tmp_path, monkeypatch):
 
     render_frame(src, cfg, at=float(frames[5].exact_time))
     assert seen[-1][1] == frames[seen[-1][0]].exact_time and seen[-1][0] > 0
+
+
+
+@pytest.mark.parametrize("source", ["file", "stereovggt"])
+def test_m2s_depth_with_its_default_progress_bar(source, tiny_setup, tmp_path):
+    # the default: the progress bar is shown, and every frame must reach the depth stage (not tqdm's return
+    # value); a subprocess, as a user runs m2s, so that tqdm reads a redraw at every frame (as with a slow model)
+    # from the environment when it is imported
+    src, depth = shots_clip(tmp_path / "film", 6, (), audio=False)
+    out = tmp_path / "exported.mkv"
+    if source == "file":
+        args = ["--depth", str(depth)]
+    else:  # the production loading path, pointed at tiny checkpoints
+        weights_dir, spec_path = tiny_setup
+        args = ["--pipeline", str(spec_path), "--weights-dir", str(weights_dir)]
+    env = {k: v for k, v in os.environ.items() if k != "TQDM_DISABLE"} | {"TQDM_MININTERVAL": "0", "TQDM_MINITERS": "1"}
+    run = subprocess.run([sys.executable, "-m", "mono2stereo_conv.cli", "depth", str(src), "-o", str(out), *args],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "6 depth frames" in run.stdout and "6/6" in run.stderr  # the bar was drawn, to the last frame
+    back = list(read_depth_export(out))
+    assert len(back) == 6 and back[0].metric == (source == "stereovggt")

@@ -14,7 +14,7 @@ from click.core import ParameterSource
 
 from ..config import ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, ConvertConfig, build_config, load_preset
 from ..encoders import X264_PRESETS
-from ..errors import M2SError
+from ..errors import M2SError, describe_unexpected
 from ..naming import STYLES as NAME_STYLES
 from .common import USAGE_EXIT
 
@@ -208,6 +208,9 @@ def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, pr
     except KeyboardInterrupt:
         click.echo("interrupted: run the same command with --resume to continue", err=True)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
+        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
+        return 1
     return _exit_code(reports)
 
 
@@ -226,6 +229,9 @@ def run_cluster(cfg: ConvertConfig, jobs, cluster: str, *, unit_frames: int, cpu
     except KeyboardInterrupt:
         click.echo("interrupted: run the same command with --resume to continue", err=True)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
+        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
+        return 1
     return _exit_code(reports)
 
 

@@ -67,11 +67,11 @@ def write_depth_video(src: Path, dst: Path, cfg, *, progress: bool = True) -> in
         source.start(reader.info)
         info = reader.info
         rate = Fraction(info.fps).limit_denominator(1001) if info.fps else None
-        bar = tqdm(total=info.frame_count, unit="frame", desc=src.name, disable=not progress, leave=False)
-        frames = (bar.update(1) or f for f in reader.frames())
-        with DepthWriter(dst, metric=source.metric, source=source.name, time_base=info.time_base, rate=rate) as w:
+        # the bar wraps the frames: it counts them and passes each one on unchanged
+        with tqdm(reader.frames(), total=info.frame_count, unit="frame", desc=src.name, disable=not progress,
+                  leave=False) as frames, \
+                DepthWriter(dst, metric=source.metric, source=source.name, time_base=info.time_base, rate=rate) as w:
             count = export_depth(frames, source, w)
-        bar.close()
     finally:
         reader.close()
     return count
