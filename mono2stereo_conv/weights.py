@@ -16,8 +16,9 @@ looking in this order:
    (``huggingface_hub.get_hf_file_metadata``, :data:`PROBE_TIMEOUT_S`) checks that the Hub answers, so that a
    machine without network gets the error at once instead of after the hub's retries.
 
-A failure raises :class:`~mono2stereo_conv.errors.WeightsError` naming the file, its URL, where to put it and the
-``m2s weights download <key>`` command.
+A checkpoint that cannot be had raises :class:`MissingWeights` (a ``WeightsError``), whose text is a short block
+(:func:`missing_block`: why, a table of checkpoint, file, size and licence, the ``m2s weights download`` command,
+the URLs and where they go offline); a loader that needs several merges them into one block.
 
 Revision override. ``M2S_REVISION_<KEY>`` (the key upper-cased, ``-`` as ``_``: ``M2S_REVISION_VGGT_1B=main``) or
 the ``revision=`` argument of :func:`resolve` (``m2s weights download KEY --revision KEY=REV``) replaces an entry's
@@ -57,12 +58,14 @@ from .util import file_sha256
 
 __all__ = [
     "REGISTRY",
+    "MissingWeights",
     "SD2_TEXT_ENCODER_KEYS",
     "WeightFile",
     "cache_root",
     "default_weights_dir",
     "find_local",
     "get",
+    "missing_block",
     "parse_revisions",
     "resolve",
     "resolve_many",
@@ -304,25 +307,57 @@ def _find_in_hf_cache(entry: WeightFile, cache_dir: str | Path | None, revision:
     return None
 
 
-def _missing_message(entry: WeightFile, weights_dir: Path | None, reason: str, revision: str | None = None) -> str:
-    root = str(weights_dir) if weights_dir is not None else "<weights folder>"
-    url = weights_url(entry.repo_id, entry.filename, revision or entry.revision)
-    return (
-        f"{entry.key}: {entry.repo_id}/{entry.filename} is not available ({reason}). "
-        f"Get it with `m2s weights download {entry.key}` (on a machine with network, then copy the HF cache), "
-        f"or download {url} ({_human(entry.size_bytes)}, licence: {entry.license}) and put it at "
-        f"{root}/{entry.repo_id}/{entry.filename} (or {root}/{entry.filename}), then pass --weights-dir / "
-        f"set M2S_WEIGHTS_DIR={root}"
-    )
+class MissingWeights(WeightsError):
+    """A checkpoint that is neither here nor downloadable now; ``str()`` is :func:`missing_block` of it alone.
+
+    Attributes: ``entry`` (the :class:`WeightFile`), ``root`` (the weights folder, or None), ``reason`` (why it
+    could not be had), ``revision`` (the one asked for), ``hub_failed`` (the Hub was asked and failed: a pinned
+    revision may be wrong).
+    """
+
+    def __init__(self, entry: WeightFile, root: Path | None, reason: str, revision: str | None = None,
+                 hub_failed: bool = False):
+        self.entry, self.root, self.reason, self.revision = entry, root, reason, revision or entry.revision
+        self.hub_failed = hub_failed
+        super().__init__(missing_block([self]))
+
+    def __reduce__(self):  # pickled to and from a cluster's workers
+        return MissingWeights, (self.entry, self.root, self.reason, self.revision, self.hub_failed)
+
+
+def missing_block(missing: list[MissingWeights], *, needed_by: str = "", alternative: str = "") -> str:
+    """A block a person reads at a glance: what is missing and why (a table: checkpoint, file, size, licence),
+    the one command that fetches it, where its files go offline (with their URLs), and ``alternative``."""
+    reasons = list(dict.fromkeys(m.reason for m in missing))
+    lines = [f"{needed_by} cannot find its weights:" if needed_by else f"{missing[0].entry.key} is missing:",
+             "Why: " + (reasons[0] if len(reasons) == 1 else "; ".join(f"{m.entry.key}: {m.reason}" for m in missing))]
+    rows = [("checkpoint", "file", "size", "licence")] + [
+        (m.entry.key, f"{m.entry.repo_id}/{m.entry.filename} @ {m.revision[:12]}",
+         _human(m.entry.size_bytes).replace("size unknown", "unknown"), m.entry.license) for m in missing]
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    lines += ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)) + "  " + r[3] for r in rows]
+    overrides = "".join(f" --revision {m.entry.key}={m.revision}" for m in missing if m.revision != m.entry.revision)
+    lines.append(f"Fetch, on a machine with network: m2s weights download {' '.join(m.entry.key for m in missing)}"
+                 f"{overrides}")
+    lines.append("  (then copy its Hugging Face cache, $HF_HUB_CACHE, to this machine)")
+    root = str(missing[0].root) if missing[0].root is not None else "<weights folder>"
+    lines.append("Offline: download the files into a weights folder, named by --weights-dir or M2S_WEIGHTS_DIR:")
+    names = [m.entry.filename for m in missing]
+    for m in missing:
+        flat = f"  (or {root}/{m.entry.filename})" if names.count(m.entry.filename) == 1 else ""
+        lines.append(f"  {weights_url(m.entry.repo_id, m.entry.filename, m.revision)}")
+        lines.append(f"    -> {root}/{m.entry.repo_id}/{m.entry.filename}{flat}")
+    lines += [_pin_note(m.entry, m.revision) for m in missing if m.revision != "main" and m.hub_failed]
+    if alternative:
+        lines.append(alternative)
+    return "\n".join(lines)
 
 
 def _pin_note(entry: WeightFile, revision: str) -> str:
     """What to say when a download of a fixed revision fails: the pin may be wrong, and how to override it."""
-    if revision == "main":
-        return ""
-    return (f"; the revision {revision} is pinned (source: see `m2s weights list` and the README) and may be "
-            f"wrong: override it with {revision_env_var(entry.key)}=main or `m2s weights download {entry.key} "
-            f"--revision {entry.key}=<commit or branch>`")
+    return (f"Revision: {entry.key}'s {revision} is pinned (source: `m2s weights list`, the README) and may be "
+            f"wrong: override it with {revision_env_var(entry.key)}=main or --revision {entry.key}=<commit or "
+            f"branch>")
 
 
 def _network_errors() -> tuple[type[BaseException], ...]:
@@ -364,8 +399,8 @@ def _download(entry: WeightFile, revision: str, root: Path | None, cache_dir, pr
     try:
         get_hf_file_metadata(url, timeout=PROBE_TIMEOUT_S)
     except network as exc:
-        reason = f"the Hub did not answer for {url}: {type(exc).__name__}: {exc}"
-        raise WeightsError(_missing_message(entry, root, reason, revision) + _pin_note(entry, revision)) from exc
+        raise MissingWeights(entry, root, f"the Hub did not answer ({type(exc).__name__}: {exc})", revision,
+                             hub_failed=True) from exc
     if progress:
         print(f"Downloading {entry.repo_id}/{entry.filename} @ {revision} ({_human(entry.size_bytes)}); "
               f"licence: {entry.license}", file=sys.stderr)
@@ -373,8 +408,8 @@ def _download(entry: WeightFile, revision: str, root: Path | None, cache_dir, pr
         return Path(hf_hub_download(entry.repo_id, entry.filename, revision=revision, cache_dir=cache_dir,
                                     tqdm_class=None if progress else _silent_tqdm()))
     except network as exc:
-        reason = f"download failed: {type(exc).__name__}: {exc}"
-        raise WeightsError(_missing_message(entry, root, reason, revision) + _pin_note(entry, revision)) from exc
+        raise MissingWeights(entry, root, f"the Hub download failed ({type(exc).__name__}: {exc})", revision,
+                             hub_failed=True) from exc
 
 
 def resolve(
@@ -424,7 +459,7 @@ def resolve(
         reason = "not in the weights folder or the Hugging Face cache, and downloads are off"
         if _offline():
             reason += " (HF_HUB_OFFLINE is set)"
-        raise WeightsError(_missing_message(entry, root, reason, revision))
+        raise MissingWeights(entry, root, reason, revision)
     path = _download(entry, revision, root, cache_dir, progress)
     verify(entry, path, full_hash=True)
     return path

@@ -152,21 +152,23 @@ class StereoVGGTSource(DepthSource):
         from .. import weights
 
         paths: dict[str, Path] = {}
-        problems: list[str] = []
+        problems: list[WeightsError] = []
         for role in ("vggt", "moge"):
             key = self.spec.weights[role]
             try:
                 paths[role] = weights.resolve(key, weights_dir=self.weights_dir, allow_download=self.allow_download,
                                               revision=self.revisions.get(weights.get(key).key))
             except WeightsError as exc:
-                problems.append(str(exc))
+                problems.append(exc)
         if problems:
-            raise WeightsError(
-                f"the stereovggt depth source (pipeline {self.spec.name!r}) cannot find its weights: "
-                + " | ".join(problems)
-                + ". Without these files, the `file` depth source still works offline: pass a precomputed depth "
-                "video/image folder with `--depth PATH`."
-            )
+            missing = [p for p in problems if isinstance(p, weights.MissingWeights)]
+            other = [str(p) for p in problems if not isinstance(p, weights.MissingWeights)]
+            needed_by = f"the stereovggt depth source (pipeline {self.spec.name!r})"
+            alternative = ("Or, without these files: the `file` depth source works offline, with a precomputed "
+                           "depth video or image folder: --depth PATH")
+            raise WeightsError("\n".join(other + ([weights.missing_block(missing, needed_by=needed_by,
+                                                                           alternative=alternative)] if missing
+                                                   else [f"{needed_by}: {alternative}"])))
         return paths
 
     def load(self) -> None:
