@@ -5,7 +5,6 @@ through the production loading path) and the default temporal window (24 frames;
 
 Inputs are made by FFmpeg's encoders and muxers; outputs are read back by ffprobe. ``m2s weights download`` fetches
 from a local stand-in for the Hub (``tests/fake_hub.py``, ``HF_ENDPOINT``) through ``huggingface_hub`` unchanged.
-``m2s depth`` is not here yet: its default path with the bar on is fixed and tested on the ``defects`` branch (#18).
 """
 
 from __future__ import annotations
@@ -172,3 +171,19 @@ def test_weights_download_list_verify_merge_from_a_hub(tmp_path, progress_env, t
     assert said and int(said[1]) == len(lambdas) > 0, merged.stderr
     assert (float(said[2]), float(said[3])) == (round(min(lambdas), 4), round(max(lambdas), 4))
     assert m2s(["merge"], {**offline, "M2S_SKIP_VERIFY": "1"}).stderr.startswith("cached (emwm)")
+
+
+def test_depth_with_every_default(film, tmp_path, model_env, tiny_model):
+    """``m2s depth FILM -o D.mkv``: StereoVGGT depth of every frame with the bar on, as a 16-bit FFV1 video that
+    ``m2s convert --depth`` reads back. (Before issue 18's fix its bar yielded tqdm's ``True`` in place of a frame on
+    each redraw: this test failed with an AttributeError.)"""
+    out = tmp_path / "d.mkv"
+    proc = m2s(["depth", film, "-o", out, "--pipeline", tiny_model[1]], model_env)
+    assert bar_shown(proc.stderr, FRAMES, "frame"), proc.stderr
+    assert proc.stdout.strip() == f"OK      {film} -> {out} ({FRAMES} depth frames)"
+    video = probe(out)["streams"][0]
+    assert video["codec_name"] == "ffv1"  # at the model's resolution (the source's raw output)
+    assert int(video["nb_read_frames"]) == FRAMES and video["pix_fmt"].startswith("gray16")
+    converted = tmp_path / "c.mkv"
+    reused = m2s(["convert", film, "--depth", out, "-o", converted], model_env)
+    assert f"OK      {film} -> {converted} ({FRAMES} frames" in reused.stdout
