@@ -22,6 +22,7 @@ from .layouts.anaglyph import METHODS as ANAGLYPHS
 from .naming import STYLES as NAME_STYLES
 
 LAYOUTS = layouts.names()
+IMAGE_FORMATS = ("png", "jpg", "webp", "tiff", "mpo")  # photo outputs (mono2stereo_conv.photo)
 CODECS = tuple(encoders.ENCODERS)
 DEPTH_SOURCES = ("stereovggt", "file")
 
@@ -308,6 +309,9 @@ class OutputConfig:
         vr_fov: vr180 only: horizontal angle in degrees the flat frame's virtual screen spans (None = 90, iw3's).
         vr_distance: vr180 only: distance of the virtual screen in metres (None = 1.5): the eyes converge on
             it, so zero parallax sits at this distance and the behind-the-screen limit must not pass infinity.
+        image_format: photos in a batch: ``png``, ``jpg``, ``webp``, ``tiff`` or ``mpo`` (the two eyes as a stereo
+            MP file); None = the input's format (PNG for a 16-bit photo). A single ``-o`` name's extension decides.
+        image_quality: JPEG / WebP / MPO quality (1..100).
     """
 
     layout: str = "sbs-full"
@@ -321,8 +325,15 @@ class OutputConfig:
     name_style: str | None = None
     vr_fov: float | None = None
     vr_distance: float | None = None
+    image_format: str | None = None
+    image_quality: int = 95
 
     def __post_init__(self) -> None:
+        if self.image_format is not None and self.image_format not in IMAGE_FORMATS:
+            raise ConfigError(f"output.image_format must be one of {', '.join(IMAGE_FORMATS)}, got "
+                              f"{self.image_format!r}")
+        if not (isinstance(self.image_quality, int) and 1 <= self.image_quality <= 100):
+            raise ConfigError(f"output.image_quality must be an integer in [1, 100], got {self.image_quality!r}")
         if self.name_style is not None and self.name_style not in NAME_STYLES:
             raise ConfigError(f"output.name_style must be one of {', '.join(NAME_STYLES)}, got {self.name_style!r}")
         for key, low, high in (("vr_fov", 10.0, 170.0), ("vr_distance", 0.3, 100.0)):

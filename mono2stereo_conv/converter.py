@@ -21,6 +21,7 @@ from .io.segments import EncodeSettings
 from .layouts import Layout
 from .layouts import get as get_layout
 from .stages import (
+    DepthRecord,
     DepthStage,
     DepthStatistics,
     DisparityMapping,
@@ -152,15 +153,34 @@ class StereoConverter:
         """
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
-        cfg, state, size = self.config, state or {}, (self._info.height, self._info.width)
-        depth, mapping, _ = self._backend_stages()
+        state, size = state or {}, (self._info.height, self._info.width)
+        depth, _, _ = self._backend_stages()
         records = depth(self.depth_source)(frames)
         if from_index:
             records = (r for r in records if r.frame.index >= from_index)
+        return self._comfort(records, state, size)
+
+    def _comfort(self, records: Iterable[DepthRecord], state: dict, size: tuple[int, int]) -> Iterator[DisparityRecord]:
+        """Shots -> statistics -> mapping of depth records, from ``state`` (a resume state, or {} afresh)."""
+        cfg = self.config
+        _, mapping, _ = self._backend_stages()
         records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"))(records)
         records = DepthStatistics(cfg.temporal, state.get("statistics"),
                                   zero_percentile=cfg.stereo.zero_percentile)(records)
         return mapping(cfg.stereo, size, state.get("mapping"))(records)
+
+    def process_stills(self, frames: Iterable[Frame]) -> Iterator[StereoFrame]:
+        """Each frame is a picture of its own (photos): :meth:`process` with nothing carried between frames.
+
+        Call :meth:`start` first. The depth source sees consecutive frames of one size in batches (one model call
+        each, so sort the frames by size); shots, statistics, mapping and synthesis start afresh for every frame,
+        which may have any size. Outputs come in input order, one per frame.
+        """
+        if self._info is None:
+            raise RuntimeError("call start(info) before process_stills()")
+        depth, _, _ = self._backend_stages()
+        for record in depth(self.depth_source)(frames):
+            yield from self.render(self._comfort(iter([record]), {}, record.frame.rgb.shape[:2]))
 
     def render(self, records: Iterable[DisparityRecord]) -> Iterator[StereoFrame]:
         """The per-frame half of :meth:`process`: synthesis (stateless but for the filler)."""
@@ -181,6 +201,14 @@ class StereoConverter:
         return (lambda source: DeviceDepthStage(source, device),
                 lambda stereo, size, state: TorchDisparityMapping(stereo, size, device, state),
                 lambda stereo, filler: TorchViewSynthesis(stereo, filler, batch_size=batch))
+
+    def eight_bit_reason(self) -> str | None:
+        """Why this converter takes 8-bit frames only (None: the numpy path with the fast fill keeps uint16)."""
+        if self.uses_torch_path:
+            return "the torch synthesis path (synthesis.backend torch, or auto on CUDA)"
+        if self.config.fill.method != "fast":
+            return f"the {self.config.fill.method} filler"
+        return None
 
     def convert(self, frames: Iterable[Any]) -> Iterator[StereoFrame]:
         """Python API: iterate (H, W, 3) RGB frames (numpy or torch; uint8 or float in [0, 1])."""

@@ -225,11 +225,8 @@ def high_bit_depth(reader, plan: OutputPlan, converter: StereoConverter) -> tupl
     deep_output = any(bits in plan.encode.pix_fmt for bits in ("10", "12", "16"))
     if not deep_output or not isinstance(reader, VideoReader) or reader.info.bit_depth <= 8:
         return False, None
-    if converter.uses_torch_path:
-        why = "the torch synthesis path (synthesis.backend torch, or auto on CUDA)"
-    elif converter.config.fill.method != "fast":
-        why = f"the {converter.config.fill.method} filler"
-    else:
+    why = converter.eight_bit_reason()
+    if why is None:
         return True, None
     return False, (f"{why} works on 8-bit frames: the {plan.encode.pix_fmt} output holds 8-bit pictures "
                    "(use --backend numpy and the fast fill to keep the source's bit depth)")

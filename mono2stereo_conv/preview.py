@@ -55,6 +55,12 @@ def render_frame(src: str | Path, config: ConvertConfig, at: float = 0.0, *, con
     """Convert the frame of ``src`` at ``at`` seconds with ``config`` (see the module docstring)."""
     from .converter import StereoConverter
 
+    from .photo import is_photo
+
+    if is_photo(src) and Path(src).is_file():
+        from .io.images import read_meta
+
+        read_meta(src)  # refuses a photo that is already stereo (MPO, a player tag in its name)
     reader = open_input(Path(src))
     try:
         frames, index = _frames_at(reader, at, config.temporal.window if config.temporal.enabled else 1)

@@ -12,7 +12,17 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from ..config import ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, ConvertConfig, build_config, load_preset
+from ..config import (
+    ANAGLYPHS,
+    BACKENDS,
+    CODECS,
+    DEPTH_SOURCES,
+    IMAGE_FORMATS,
+    LAYOUTS,
+    ConvertConfig,
+    build_config,
+    load_preset,
+)
 from ..encoders import X264_PRESETS
 from ..errors import M2SError
 from ..naming import BATCH_STYLE, styled_path
@@ -35,6 +45,7 @@ CONFIG_KEYS = {
     "name_style": ("output", "name_style"), "vr_fov": ("output", "vr_fov"), "vr_distance": ("output", "vr_distance"),
     "deinterlace": ("input", "deinterlace"), "inpaint": ("fill", "method"), "inpaint_steps": ("fill", "steps"),
     "device": (None, "device"), "backend": ("synthesis", "backend"),
+    "image_format": ("output", "image_format"), "image_quality": ("output", "image_quality"),
 }
 
 
@@ -145,6 +156,10 @@ _OPTIONS = [
 @click.option("--preset", is_eager=True, callback=_apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
+@_opt("--image-format", param="image_format", type=click.Choice(IMAGE_FORMATS),
+      help="Photos in a batch: the output format (mpo = the two eyes as a 3D camera's MP file) [default: the "
+           "input's format; png for 16-bit photos]. A single -o name's extension decides.")
+@_opt("--image-quality", param="image_quality", type=click.IntRange(1, 100), help="JPEG / WebP / MPO quality.")
 @click.option("--recursive", "-r", is_flag=True, help="Scan input folders recursively (the tree is mirrored in OUT).")
 @click.option("--skip-existing", is_flag=True, help="Skip inputs whose output already exists.")
 @click.option("--resume", is_flag=True, help="Continue interrupted conversions where they stopped.")
@@ -159,24 +174,45 @@ _OPTIONS = [
 @click.pass_context
 def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
             unit_frames, cpus_per_unit, **options):
-    """Convert INPUTS (videos, images, folders) to stereo 3D video."""
+    """Convert INPUTS (videos, photos, image folders) to stereo 3D video, and photos to stereo photos."""
+    from ..photo import is_photo, is_photo_output
+
     cfg = _config(ctx, preset, options)
-    items, scanned = collect_inputs(inputs, recursive)
     out = Path(output)
+    items, scanned = collect_inputs(inputs, recursive, photos=not out.suffix)
     many = len(items) > 1 or scanned
     if many and out.suffix:
         raise click.UsageError(f"{out}: with several inputs or a folder, -o must be a folder (no extension)")
-    # a batch mirrors the input tree below OUT, one .mkv per input (Matroska holds every audio/subtitle codec),
-    # named so that players detect the layout; a file name the user typed is kept unless a style is asked for
-    o = cfg.output
-    style = o.name_style or (BATCH_STYLE if many else "none")
-    jobs = [(src, styled_path(out / rel.parent / f"{rel.stem if rel.suffix else rel.name}.mkv" if many else out,
-                              o.layout, style, o.anaglyph))
-            for src, rel in items]
+    # a batch mirrors the input tree below OUT, one .mkv per video (Matroska holds every audio/subtitle codec) and
+    # one picture (or pair) per photo, named so that players detect the layout; a file name the user typed is kept
+    # unless a style is asked for
+    style = cfg.output.name_style or (BATCH_STYLE if many else "none")
+    jobs, photo_jobs = [], []
+    for src, rel in items:
+        photo = is_photo(src) and (is_photo_output(out) if not many else src.is_file())
+        (photo_jobs if photo else jobs).append((src, _output_name(src, rel, out, cfg, style, many, photo)))
     if cluster:
+        if photo_jobs:
+            raise click.UsageError(f"{photo_jobs[0][0]}: --cluster converts videos; convert photos without it")
         sys.exit(run_cluster(cfg, jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
                              skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
+    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                       photo_jobs=photo_jobs))
+
+
+def _output_name(src: Path, rel: Path, out: Path, cfg: ConvertConfig, style: str, many: bool, photo: bool) -> Path:
+    """The output of one input: OUT itself for a single input, else OUT/<the input's relative path> with the
+    batch's extension (.mkv for videos; photos: ``--image-format`` or the input's format); plus the style's tag
+    (none for an MPO: the file itself says it is stereo)."""
+    o = cfg.output
+    if many:
+        from ..photo import output_suffix
+
+        stem = rel.stem if rel.suffix else rel.name
+        out = out / rel.parent / f"{stem}{output_suffix(src, cfg) if photo else '.mkv'}"
+    if photo and out.suffix.lower() == ".mpo":
+        return out
+    return styled_path(out, o.layout, style, o.anaglyph)
 
 
 def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
@@ -200,12 +236,16 @@ def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertCon
         raise click.UsageError(str(exc)) from None
 
 
-def collect_inputs(inputs: tuple[str, ...], recursive: bool) -> tuple[list[tuple[Path, Path]], bool]:
-    """(input, path relative to its root) for every input, and whether a folder of videos was scanned.
+def collect_inputs(inputs: tuple[str, ...], recursive: bool,
+                   photos: bool = False) -> tuple[list[tuple[Path, Path]], bool]:
+    """(input, path relative to its root) for every input, and whether a folder of videos (or photos) was scanned.
 
-    A folder is scanned for videos (recursively with ``recursive``); a folder without videos is one input, an
-    image sequence.
+    A folder is scanned for videos, and with ``photos`` (the output is a folder) for photos too (recursively with
+    ``recursive``); a folder without them is one input, an image sequence.
     """
+    from ..photo import PHOTO_EXTENSIONS
+
+    wanted = VIDEO_EXTENSIONS + (PHOTO_EXTENSIONS if photos else ())
     items: list[tuple[Path, Path]] = []
     scanned = False
     for raw in inputs:
@@ -214,8 +254,8 @@ def collect_inputs(inputs: tuple[str, ...], recursive: bool) -> tuple[list[tuple
             items.append((p, Path(p.name)))
             continue
         pattern = "**/*" if recursive else "*"
-        vids = sorted(f for f in p.glob(pattern) if f.is_file() and f.suffix.lower() in VIDEO_EXTENSIONS
-                      and ".m2s-work" not in str(f))
+        vids = sorted(f for f in p.glob(pattern) if f.is_file() and f.suffix.lower() in wanted
+                      and ".m2s-work" not in str(f) and not f.name.startswith("."))
         if not vids:
             items.append((p, Path(p.name)))
         scanned = scanned or bool(vids)
@@ -223,19 +263,28 @@ def collect_inputs(inputs: tuple[str, ...], recursive: bool) -> tuple[list[tuple
     return items, scanned
 
 
-def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool) -> int:
+def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool,
+              photo_jobs=()) -> int:
     """Convert every (input, output) job with one loaded converter; returns the exit code.
 
     Inputs and outputs are checked first (a missing input is reported as such even when the weights are
-    missing too), then the models are loaded once, then the files are converted in order.
+    missing too), then the models are loaded once, then the files are converted in order, then the photos
+    (``photo_jobs``, :class:`~mono2stereo_conv.photo.PhotoBatch`).
     """
     from tqdm.auto import tqdm
 
     from ..converter import StereoConverter
     from ..engine import convert_file
+    from ..photo import PhotoBatch
 
+    try:
+        photo_reports, photos = _precheck_photos(cfg, photo_jobs, skip_existing or resume)
+    except M2SError as exc:
+        click.echo(f"Error: {exc}", err=True)
+        return USAGE_EXIT
     reports, todo = _precheck(cfg, jobs, skip_existing)
-    if todo:
+    reports += photo_reports
+    if todo or photos:
         converter = StereoConverter(cfg)
         try:
             converter.load()
@@ -249,12 +298,43 @@ def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, pr
             reports.append(rep)
             _print_report(rep)
             batch_bar.update(1)
+        batch_bar.close()
+        if photos:
+            reports += PhotoBatch(cfg, converter, on_report=_print_report, progress=progress).run(photos)
     except KeyboardInterrupt:
         batch_bar.close()
         click.echo("interrupted: run the same command with --resume to continue", err=True)
         return 130
-    batch_bar.close()
+    except M2SError as exc:
+        click.echo(f"Error: {exc}", err=True)
+        return USAGE_EXIT
     return _exit_code(reports)
+
+
+def _precheck_photos(cfg: ConvertConfig, jobs, skip_existing: bool) -> tuple[list, list]:
+    """(reports of the photos decided without converting, the :class:`~mono2stereo_conv.photo.PhotoJob` s left).
+
+    A photo's outputs are written whole or not at all, so one that exists is finished: ``--skip-existing`` and
+    ``--resume`` skip it.
+    """
+    from ..engine import FileReport
+    from ..photo import check_batch, photo_job
+
+    check_batch(cfg, len(jobs))
+    reports, todo = [], []
+    for src, dst in jobs:
+        try:
+            job = photo_job(src, dst, cfg)
+        except M2SError as exc:
+            reports.append(FileReport(input=str(src), outputs=[], status="failed", message=str(exc)))
+        else:
+            if not (skip_existing and all(p.exists() for p in job.outputs)):
+                todo.append(job)
+                continue
+            reports.append(FileReport(input=str(src), outputs=[str(p) for p in job.outputs], status="skipped",
+                                      message="output exists"))
+        _print_report(reports[-1])
+    return reports, todo
 
 
 def _precheck(cfg: ConvertConfig, jobs, skip_existing: bool) -> tuple[list, list]:

@@ -575,13 +575,55 @@ def _chain(first, rest: Iterator) -> Iterator:
         yield frame
 
 
+# EXIF orientation (tag 0x0112) -> the numpy transform that makes the stored pixels upright (Pillow's
+# ImageOps.exif_transpose does the same on 8-bit images; tests/test_photo.py checks every value against it)
+_UPRIGHT = {
+    2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+    5: lambda a: a.transpose(1, 0, 2), 6: lambda a: np.rot90(a, -1), 7: lambda a: a.transpose(1, 0, 2)[::-1, ::-1],
+    8: lambda a: np.rot90(a, 1),
+}
+
+
+def exif_orientation(path: str | Path) -> int:
+    """The EXIF orientation (1..8) of an image file, 1 when it has none (or Pillow cannot read its metadata)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            value = im.getexif().get(0x0112, 1)
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError):
+        return 1
+    return value if isinstance(value, int) and 1 <= value <= 8 else 1
+
+
+def load_image(path: str | Path, high_bit_depth: bool = False) -> np.ndarray:
+    """One image file as upright (H, W, 3) RGB: uint8, or uint16 0..65535 for a 16-bit file with
+    ``high_bit_depth`` (else its high byte). The EXIF orientation is applied; grey is repeated to RGB, alpha is
+    composited on white (as VGGT's loader does)."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)  # the stored pixels, at their bit depth, not rotated
+    if img is None:
+        raise InputError(f"{path}: not a readable image")
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    elif img.shape[2] == 4:
+        top = 65535 if img.dtype == np.uint16 else 255
+        alpha = img[:, :, 3:4].astype(np.float32) / top
+        img = (img[:, :, :3] * alpha + top * (1 - alpha)).astype(img.dtype)
+    if img.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"{path}: {img.dtype} pixels are not supported (8- or 16-bit images)")
+    if img.dtype == np.uint16 and not high_bit_depth:
+        img = (img >> 8).astype(np.uint8)
+    upright = _UPRIGHT.get(exif_orientation(path))
+    img = img[:, :, ::-1]  # BGR -> RGB
+    return np.ascontiguousarray(upright(img) if upright else img)
+
+
 class ImageReader:
     """Read one still image or a folder of images (sorted by name) as a frame sequence."""
 
     def __init__(self, path: str | Path):
-        import cv2
-
-        self._cv2 = cv2
         p = Path(path)
         if not p.exists():
             raise InputError(f"{p}: no such file or folder")
@@ -597,30 +639,17 @@ class ImageReader:
         self.path = str(p)
         self.decode_errors: list[str] = []
         self.lost_frames = 0
-        first = self._load(files[0])
+        first = load_image(files[0])
         h, w = first.shape[:2]
         _check_size(str(files[0]), w, h)
         self.info = SourceInfo(path=self.path, width=w, height=h, frame_count=len(files), fps=None, time_base=None,
                                is_image=True, frame_count_exact=True, sample_aspect_ratio=Fraction(1),
                                display_aspect_ratio=Fraction(w, h))
 
-    def _load(self, f: Path) -> np.ndarray:
-        img = self._cv2.imread(str(f), self._cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(f"{f}: not a readable image")
-        if img.ndim == 2:
-            img = np.repeat(img[:, :, None], 3, axis=2)
-        elif img.shape[2] == 4:  # composite on white, as VGGT's loader does
-            alpha = img[:, :, 3:4].astype(np.float32) / (65535.0 if img.dtype == np.uint16 else 255.0)
-            img = (img[:, :, :3] * alpha + (65535 if img.dtype == np.uint16 else 255) * (1 - alpha)).astype(img.dtype)
-        if img.dtype == np.uint16:
-            img = (img.astype(np.uint32) * 255 // 65535).astype(np.uint8)
-        return np.ascontiguousarray(img[:, :, ::-1])  # BGR -> RGB
-
     def frames(self, start_pts: int | None = None, start_index: int = 0,
                high_bit_depth: bool = False) -> Iterator[Frame]:
         for i, f in enumerate(self.files[start_index:], start=start_index):
-            rgb = self._load(f)
+            rgb = load_image(f)
             if rgb.shape[:2] != (self.info.height, self.info.width):
                 self.decode_errors.append(f"{f}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the first image")
                 return

@@ -26,7 +26,7 @@ def eight_bit_view(rgb: np.ndarray) -> np.ndarray:
 
 
 class DepthStage:
-    """Runs the source on consecutive batches of ``source.batch_size`` frames, in display order."""
+    """Runs the source on consecutive batches of ``source.batch_size`` frames of one size, in display order."""
 
     def __init__(self, source: DepthSource):
         self.source = source
@@ -35,6 +35,9 @@ class DepthStage:
         batch: list[Frame] = []
         size = max(1, self.source.batch_size)
         for frame in frames:
+            if batch and frame.rgb.shape != batch[0].rgb.shape:  # photos: one model call per run of one size
+                yield from self._predict(batch)
+                batch = []
             batch.append(frame)
             if len(batch) >= size:
                 yield from self._predict(batch)
