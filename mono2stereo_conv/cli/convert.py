@@ -180,7 +180,8 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
     cfg = _config(ctx, preset, options)
     out = Path(output)
     items, scanned = collect_inputs(inputs, recursive, photos=not out.suffix)
-    many = len(items) > 1 or scanned
+    # a photo into a folder is a batch of one
+    many = len(items) > 1 or scanned or (not out.suffix and any(is_photo(src) and src.is_file() for src, _ in items))
     if many and out.suffix:
         raise click.UsageError(f"{out}: with several inputs or a folder, -o must be a folder (no extension)")
     # a batch mirrors the input tree below OUT, one .mkv per video (Matroska holds every audio/subtitle codec) and

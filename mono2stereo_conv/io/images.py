@@ -112,10 +112,11 @@ def read_meta(path: str | Path) -> PhotoMeta:
                 raise InputError(f"{path}: already a stereo photo (an MPO file of {frames} images)")
             if frames > 1:
                 raise InputError(f"{path}: holds {frames} pictures (animated or multi-page); convert it as a video")
+            bits = 16 if _deep_mode(im) else 8  # before getexif, which may decode a PNG (then the tile is gone)
             exif = im.getexif()
             orientation = exif.get(ORIENTATION, 1)
             width, height = im.size
-            icc, fmt, bits = im.info.get("icc_profile") or None, _FORMAT_OF_PILLOW.get(im.format), _deep_mode(im)
+            icc, fmt = im.info.get("icc_profile") or None, _FORMAT_OF_PILLOW.get(im.format)
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
         raise InputError(f"{path}: not a readable image ({exc})") from None
     if fmt == "tiff":
@@ -125,7 +126,7 @@ def read_meta(path: str | Path) -> PhotoMeta:
         exif[ORIENTATION] = 1  # the pixels are upright
     if orientation in (5, 6, 7, 8):
         width, height = height, width
-    return PhotoMeta(exif.tobytes() if len(exif) else None, icc, fmt, (width, height), 16 if bits else 8)
+    return PhotoMeta(exif.tobytes() if len(exif) else None, icc, fmt, (width, height), bits)
 
 
 def _pillow_bytes(picture: np.ndarray, fmt: str, meta: PhotoMeta, quality: int) -> bytes:
