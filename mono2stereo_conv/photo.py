@@ -69,6 +69,14 @@ class PhotoJob:
     outputs: list[Path] = field(default_factory=list)
 
 
+def photo_outputs(dst: Path, cfg: ConvertConfig) -> list[Path]:
+    """The file(s) a photo conversion to ``dst`` writes: two-stream ``_L`` / ``_R`` pictures, else one (an MPO
+    holds both eyes)."""
+    if Path(dst).suffix.lower() == ".mpo":
+        return [Path(dst)]
+    return get_layout(cfg.output.layout).configured(cfg.output).output_paths(Path(dst), "")
+
+
 def photo_job(src: str | Path, dst: str | Path, cfg: ConvertConfig) -> PhotoJob:
     """Check a photo conversion before any work (OutputError / InputError naming the problem)."""
     src, dst = Path(src), Path(dst)
@@ -81,7 +89,7 @@ def photo_job(src: str | Path, dst: str | Path, cfg: ConvertConfig) -> PhotoJob:
     if fmt == "mpo" and layout not in MPO_LAYOUTS:
         raise OutputError(f"{dst}: an MPO file holds the two eyes as two pictures; --layout {layout} does not "
                           "apply (use the default sbs-full, or another image format)")
-    outputs = [dst] if fmt == "mpo" else get_layout(layout).configured(cfg.output).output_paths(dst, "")
+    outputs = photo_outputs(dst, cfg)
     for out in outputs:
         if out.resolve() == src.resolve():
             raise OutputError(f"{out}: output is the input file; choose another output name")

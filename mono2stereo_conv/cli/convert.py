@@ -24,13 +24,9 @@ from ..config import (
     load_preset,
 )
 from ..encoders import X264_PRESETS
-from ..errors import M2SError
-from ..naming import BATCH_STYLE, styled_path
+from ..errors import M2SError, describe_unexpected
 from ..naming import STYLES as NAME_STYLES
 from .common import USAGE_EXIT
-
-VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".m4v", ".ts", ".m2ts", ".mts", ".mpg", ".mpeg", ".wmv",
-                    ".flv", ".3gp", ".ogv", ".vob")
 
 # CLI parameter -> (config section, key); None section = a top-level key
 CONFIG_KEYS = {
@@ -152,12 +148,13 @@ _OPTIONS = [
 @click.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "output", required=True, type=click.Path(),
-              help="Output file (.mkv/.mp4/.mov/.webm); a folder when there are several inputs or a folder input.")
+              help="Output file (.mkv/.mp4/.mov/.webm; for a photo .png/.jpg/.webp/.tif/.mpo); a folder when there "
+                   "are several inputs or a folder input.")
 @click.option("--preset", is_eager=True, callback=_apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
 @_opt("--image-format", param="image_format", type=click.Choice(IMAGE_FORMATS),
-      help="Photos in a batch: the output format (mpo = the two eyes as a 3D camera's MP file) [default: the "
+      help="Photos into a folder: the output format (mpo = the two eyes as a 3D camera's MP file) [default: the "
            "input's format; png for 16-bit photos]. A single -o name's extension decides.")
 @_opt("--image-quality", param="image_quality", type=click.IntRange(1, 100), help="JPEG / WebP / MPO quality.")
 @click.option("--recursive", "-r", is_flag=True, help="Scan input folders recursively (the tree is mirrored in OUT).")
@@ -174,46 +171,26 @@ _OPTIONS = [
 @click.pass_context
 def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
             unit_frames, cpus_per_unit, **options):
-    """Convert INPUTS (videos, photos, image folders) to stereo 3D video, and photos to stereo photos."""
-    from ..photo import is_photo, is_photo_output
+    """Convert INPUTS (videos, photos, folders) to stereo 3D video, and photos to stereo photos."""
+    from .. import batch
 
     cfg = _config(ctx, preset, options)
-    out = Path(output)
-    items, scanned = collect_inputs(inputs, recursive, photos=not out.suffix)
-    # a photo into a folder is a batch of one
-    many = len(items) > 1 or scanned or (not out.suffix and any(is_photo(src) and src.is_file() for src, _ in items))
-    if many and out.suffix:
-        raise click.UsageError(f"{out}: with several inputs or a folder, -o must be a folder (no extension)")
-    # a batch mirrors the input tree below OUT, one .mkv per video (Matroska holds every audio/subtitle codec) and
-    # one picture (or pair) per photo, named so that players detect the layout; a file name the user typed is kept
-    # unless a style is asked for
-    style = cfg.output.name_style or (BATCH_STYLE if many else "none")
-    jobs, photo_jobs = [], []
-    for src, rel in items:
-        photo = is_photo(src) and (is_photo_output(out) if not many else src.is_file())
-        (photo_jobs if photo else jobs).append((src, _output_name(src, rel, out, cfg, style, many, photo)))
+    try:
+        plan = batch.plan_batch(inputs, output, cfg, recursive=recursive)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    if plan.skipped:
+        click.echo(f"note: skipped {len(plan.skipped)} file(s) named as this tool's outputs, or MPO (stereo already; "
+                   f"e.g. {plan.skipped[0]}); name a file to convert it", err=True)
+    if not plan.jobs:
+        raise click.UsageError("no input videos or photos left to convert")
     if cluster:
-        if photo_jobs:
-            raise click.UsageError(f"{photo_jobs[0][0]}: --cluster converts videos; convert photos without it")
-        sys.exit(run_cluster(cfg, jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
+        photos = [src for src, dst in plan.jobs if batch.is_photo_job(dst)]
+        if photos:
+            raise click.UsageError(f"{photos[0]}: --cluster converts videos; convert photos without --cluster")
+        sys.exit(run_cluster(cfg, plan.jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
                              skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
-                       photo_jobs=photo_jobs))
-
-
-def _output_name(src: Path, rel: Path, out: Path, cfg: ConvertConfig, style: str, many: bool, photo: bool) -> Path:
-    """The output of one input: OUT itself for a single input, else OUT/<the input's relative path> with the
-    batch's extension (.mkv for videos; photos: ``--image-format`` or the input's format); plus the style's tag
-    (none for an MPO: the file itself says it is stereo)."""
-    o = cfg.output
-    if many:
-        from ..photo import output_suffix
-
-        stem = rel.stem if rel.suffix else rel.name
-        out = out / rel.parent / f"{stem}{output_suffix(src, cfg) if photo else '.mkv'}"
-    if photo and out.suffix.lower() == ".mpo":
-        return out
-    return styled_path(out, o.layout, style, o.anaglyph)
+    sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
 
 
 def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
@@ -237,127 +214,23 @@ def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertCon
         raise click.UsageError(str(exc)) from None
 
 
-def collect_inputs(inputs: tuple[str, ...], recursive: bool,
-                   photos: bool = False) -> tuple[list[tuple[Path, Path]], bool]:
-    """(input, path relative to its root) for every input, and whether a folder of videos (or photos) was scanned.
-
-    A folder is scanned for videos, and with ``photos`` (the output is a folder) for photos too (recursively with
-    ``recursive``); a folder without them is one input, an image sequence.
-    """
-    from ..photo import PHOTO_EXTENSIONS
-
-    wanted = VIDEO_EXTENSIONS + (PHOTO_EXTENSIONS if photos else ())
-    items: list[tuple[Path, Path]] = []
-    scanned = False
-    for raw in inputs:
-        p = Path(raw)
-        if not p.is_dir():
-            items.append((p, Path(p.name)))
-            continue
-        pattern = "**/*" if recursive else "*"
-        vids = sorted(f for f in p.glob(pattern) if f.is_file() and f.suffix.lower() in wanted
-                      and ".m2s-work" not in str(f) and not f.name.startswith("."))
-        if not vids:
-            items.append((p, Path(p.name)))
-        scanned = scanned or bool(vids)
-        items.extend((f, f.relative_to(p)) for f in vids)
-    return items, scanned
-
-
-def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool,
-              photo_jobs=()) -> int:
-    """Convert every (input, output) job with one loaded converter; returns the exit code.
-
-    Inputs and outputs are checked first (a missing input is reported as such even when the weights are
-    missing too), then the models are loaded once, then the files are converted in order, then the photos
-    (``photo_jobs``, :class:`~mono2stereo_conv.photo.PhotoBatch`).
-    """
-    from tqdm.auto import tqdm
-
-    from ..converter import StereoConverter
-    from ..engine import convert_file
-    from ..photo import PhotoBatch
+def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool) -> int:
+    """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code."""
+    from ..batch import run_batch as run
 
     try:
-        photo_reports, photos = _precheck_photos(cfg, photo_jobs, skip_existing or resume)
+        reports = run(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=progress,
+                      on_report=_print_report)
     except M2SError as exc:
         click.echo(f"Error: {exc}", err=True)
         return USAGE_EXIT
-    reports, todo = _precheck(cfg, jobs, skip_existing)
-    reports += photo_reports
-    if todo or photos:
-        converter = StereoConverter(cfg)
-        try:
-            converter.load()
-        except M2SError as exc:
-            click.echo(f"Error: {exc}", err=True)
-            return USAGE_EXIT
-    batch_bar = tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2)
-    try:
-        for src, dst in todo:
-            rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
-            reports.append(rep)
-            _print_report(rep)
-            batch_bar.update(1)
-        batch_bar.close()
-        if photos:
-            reports += PhotoBatch(cfg, converter, on_report=_print_report, progress=progress).run(photos)
     except KeyboardInterrupt:
-        batch_bar.close()
         click.echo("interrupted: run the same command with --resume to continue", err=True)
         return 130
-    except M2SError as exc:
-        click.echo(f"Error: {exc}", err=True)
-        return USAGE_EXIT
+    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
+        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
+        return 1
     return _exit_code(reports)
-
-
-def _precheck_photos(cfg: ConvertConfig, jobs, skip_existing: bool) -> tuple[list, list]:
-    """(reports of the photos decided without converting, the :class:`~mono2stereo_conv.photo.PhotoJob` s left).
-
-    A photo's outputs are written whole or not at all, so one that exists is finished: ``--skip-existing`` and
-    ``--resume`` skip it.
-    """
-    from ..engine import FileReport
-    from ..photo import check_batch, photo_job
-
-    check_batch(cfg, len(jobs))
-    reports, todo = [], []
-    for src, dst in jobs:
-        try:
-            job = photo_job(src, dst, cfg)
-        except M2SError as exc:
-            reports.append(FileReport(input=str(src), outputs=[], status="failed", message=str(exc)))
-        else:
-            if not (skip_existing and all(p.exists() for p in job.outputs)):
-                todo.append(job)
-                continue
-            reports.append(FileReport(input=str(src), outputs=[str(p) for p in job.outputs], status="skipped",
-                                      message="output exists"))
-        _print_report(reports[-1])
-    return reports, todo
-
-
-def _precheck(cfg: ConvertConfig, jobs, skip_existing: bool) -> tuple[list, list]:
-    """(reports of the jobs decided without converting: skipped or refused, the jobs left to convert)."""
-    from ..engine import FileReport, validate_paths
-    from ..io.join import read_status
-    from ..planner import output_paths
-
-    reports, todo = [], []
-    for src, dst in jobs:
-        # an output converted from a source that lost frames (PARTIAL) is converted again
-        if skip_existing and all(p.exists() and read_status(p) == "ok" for p in output_paths(dst, cfg)):
-            reports.append(FileReport(input=str(src), outputs=[str(dst)], status="skipped", message="output exists"))
-        else:
-            try:
-                validate_paths(Path(src), Path(dst), cfg)
-                todo.append((src, dst))
-                continue
-            except M2SError as exc:
-                reports.append(FileReport(input=str(src), outputs=[], status="failed", message=str(exc)))
-        _print_report(reports[-1])
-    return reports, todo
 
 
 def run_cluster(cfg: ConvertConfig, jobs, cluster: str, *, unit_frames: int, cpus_per_unit: float = 1,
@@ -375,6 +248,9 @@ def run_cluster(cfg: ConvertConfig, jobs, cluster: str, *, unit_frames: int, cpu
     except KeyboardInterrupt:
         click.echo("interrupted: run the same command with --resume to continue", err=True)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
+        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
+        return 1
     return _exit_code(reports)
 
 
@@ -387,11 +263,12 @@ def _print_report(rep) -> None:
 
 
 def _exit_code(reports) -> int:
-    failed = [r for r in reports if not r.ok]
-    if len(reports) > 1:
-        click.echo(f"{len(reports) - len(failed)} of {len(reports)} file(s) converted"
-                   + (f", {len(failed)} failed" if failed else ""))
-    return 1 if failed else 0
+    from ..batch import exit_code, summary_line
+
+    line = summary_line(reports)
+    if line:
+        click.echo(line)
+    return exit_code(reports)
 
 
-__all__ = ["collect_inputs", "convert", "run_batch", "run_cluster"]
+__all__ = ["convert", "run_batch", "run_cluster"]
