@@ -6,6 +6,7 @@ Public API (imported lazily so that ``import mono2stereo_conv`` stays cheap and 
 * :class:`ConvertConfig`, :func:`build_config` - validated settings, presets.
 * :class:`StereoConverter` - frames in, stereo frames out, no file I/O.
 * :func:`convert_file` - one video file to a stereo video file.
+* :func:`convert_photo` - one photo to a stereo photo (any layout, or an MPO).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ _LAZY = {
     "synthesize_view": ("mono2stereo_conv.synthesis", "synthesize_view"),
     "StereoConverter": ("mono2stereo_conv.converter", "StereoConverter"),
     "convert_file": ("mono2stereo_conv.engine", "convert_file"),
+    "convert_photo": ("mono2stereo_conv.photo", "convert_photo"),
 }
 
 __all__ = ["__version__", *_LAZY]

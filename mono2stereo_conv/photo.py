@@ -195,6 +195,8 @@ class PhotoBatch:
         except (M2SError, OSError, ValueError) as exc:
             self._report(i, FileReport(str(job.src), [], "failed", message=describe_failure(exc)))
             return
+        if job.fmt == "tiff" and pictures[0].dtype.itemsize == 2 and meta.exif:
+            notes = [*notes, "a 16-bit TIFF is written with the ICC profile but without the EXIF (use PNG to keep both)"]
         height, width = out.left.shape[:2]
         self._report(i, FileReport(str(job.src), [str(p) for p in job.outputs], "ok",
                                    seconds=time.perf_counter() - started, warnings=notes,

@@ -399,3 +399,38 @@ def test_process_stills_carries_nothing_from_one_photo_to_the_next(coffee):
     np.testing.assert_array_equal(after, alone)
     as_video = run([coffee, other], [near, far], "process")[1]  # a video's statistics and rate limits carry over
     assert not np.array_equal(as_video, alone)
+
+
+def test_16_bit_tiff_stays_16_bit_with_its_icc_profile_in_tiff_and_png(tmp_path, monkeypatch):
+    import tifffile
+
+    from mono2stereo_conv.io.reader import load_image
+
+    rocket = data.rocket()  # 640x427, as a raw converter's 16-bit TIFF: turned, orientation 6, sRGB profile
+    rng = np.random.default_rng(1)
+    deep = (rocket.astype(np.int32) * 257 + rng.integers(-128, 128, rocket.shape)).clip(0, 65535).astype(np.uint16)
+    src = tmp_path / "rocket.tif"
+    tifffile.imwrite(src, np.ascontiguousarray(np.rot90(deep, 1)), photometric="rgb", iccprofile=srgb_icc(),
+                     extratags=[(274, "H", 1, 6, True)])
+    upright = load_image(src, high_bit_depth=True)
+    np.testing.assert_array_equal(upright, deep)
+    yy, xx = np.mgrid[0:427, 0:640].astype(np.float32)
+    depth = disparity_png(2 + np.cos(xx / 90) + yy / 427, tmp_path / "depth.png")
+    result = run_m2s(["convert", src, "-o", tmp_path / "out", "--depth", depth, "--layout", "tb-full"], monkeypatch)
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "out" / "rocket_TBF_fulltb.tif"
+    with tifffile.TiffFile(out) as tif:
+        pixels = tif.pages[0].asarray()
+        assert tif.pages[0].tags[34675].value == srgb_icc()
+    assert pixels.dtype == np.uint16 and pixels.shape == (854, 640, 3)
+    np.testing.assert_array_equal(pixels[:427], deep)
+    assert ffprobe(out)["pix_fmt"].startswith("rgb48")
+    result = run_m2s(["convert", src, "-o", tmp_path / "png", "--depth", depth, "--image-format", "png"])
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "png" / "rocket_LRF_Full_SBS.png"
+    with Image.open(out) as im:
+        assert im.info["icc_profile"] == srgb_icc() and im.size == (1280, 427)
+    pixels = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)[:, :, ::-1]
+    np.testing.assert_array_equal(pixels[:, :640], deep)
+    np.testing.assert_array_equal(pixels[:, 640:], cv2.imread(str(tmp_path / "out" / "rocket_TBF_fulltb.tif"),
+                                                              cv2.IMREAD_UNCHANGED)[427:, :, ::-1])

@@ -46,7 +46,7 @@ class PhotoMeta:
 
     Attributes:
         exif: the EXIF block (Pillow's ``Exif.tobytes()``) with orientation 1, or None.
-        icc: the ICC colour profile, or None.
+        icc: the ICC colour profile when it describes RGB (a grey or CMYK one does not fit the RGB eyes), or None.
         format: the file's format (``png``, ``jpg``, ``webp``, ``tiff``), None for others (BMP).
         size: (width, height) of the upright picture.
         bits: bits per sample stored (8 or 16).
@@ -119,6 +119,8 @@ def read_meta(path: str | Path) -> PhotoMeta:
             icc, fmt = im.info.get("icc_profile") or None, _FORMAT_OF_PILLOW.get(im.format)
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
         raise InputError(f"{path}: not a readable image ({exc})") from None
+    if icc is not None and icc[16:20] != b"RGB ":
+        icc = None  # a grey or CMYK profile does not describe the RGB eyes written
     if fmt == "tiff":
         for key in _TIFF_STRUCTURE & set(exif):
             del exif[key]

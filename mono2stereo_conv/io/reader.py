@@ -596,15 +596,42 @@ def exif_orientation(path: str | Path) -> int:
     return value if isinstance(value, int) and 1 <= value <= 8 else 1
 
 
+def _stored_pixels(path: Path) -> np.ndarray:
+    """The pixels as stored (not rotated), at their bit depth, as OpenCV gives them (grey, BGR or BGRA). A TIFF is
+    read by tifffile (OpenCV applies a TIFF's orientation itself, and fails on the ones that swap the axes), or by
+    Pillow at 8 bits when it is neither RGB nor grey (palette, CMYK)."""
+    if path.suffix.lower() not in (".tif", ".tiff"):
+        import cv2
+
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise InputError(f"{path}: not a readable image")
+        return img
+    import tifffile
+    from PIL import Image
+
+    try:
+        with tifffile.TiffFile(path) as tif:
+            page = tif.pages.first
+            plain = page.photometric in (tifffile.PHOTOMETRIC.RGB, tifffile.PHOTOMETRIC.MINISBLACK) \
+                and page.dtype in (np.uint8, np.uint16)
+            img = page.asarray() if plain else None
+            axes = page.axes
+        if img is None:
+            with Image.open(path) as im:
+                img = np.asarray(im.convert("RGB"))
+        elif img.ndim == 3 and axes.startswith("S"):  # planar: samples first
+            img = np.moveaxis(img, 0, -1)
+    except (tifffile.TiffFileError, OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable image ({exc})") from None
+    return np.ascontiguousarray(img[:, :, [2, 1, 0, 3][:img.shape[2]]] if img.ndim == 3 else img)
+
+
 def load_image(path: str | Path, high_bit_depth: bool = False) -> np.ndarray:
     """One image file as upright (H, W, 3) RGB: uint8, or uint16 0..65535 for a 16-bit file with
     ``high_bit_depth`` (else its high byte). The EXIF orientation is applied; grey is repeated to RGB, alpha is
     composited on white (as VGGT's loader does)."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)  # the stored pixels, at their bit depth, not rotated
-    if img is None:
-        raise InputError(f"{path}: not a readable image")
+    img = _stored_pixels(Path(path))
     if img.ndim == 2:
         img = np.repeat(img[:, :, None], 3, axis=2)
     elif img.shape[2] == 4:
