@@ -295,6 +295,14 @@ def test_stereo_photos_are_refused_with_one_line(tmp_path, camera_photo, monkeyp
         result = run_m2s(["preview", stereo, "--depth", depth, "-o", tmp_path / "look.png"])
         assert result.exit_code == 1 and "already a stereo photo" in result.output
     assert not (tmp_path / "again.png").exists() and not (tmp_path / "look.png").exists()
+    scan = tmp_path / "scan"  # a folder scan leaves them out, with a note
+    scan.mkdir()
+    for f in (tmp_path / "pair.mpo", sbs, kodi, photo):
+        (scan / f.name).write_bytes(f.read_bytes())
+    result = run_m2s(["convert", scan, "-o", tmp_path / "3d", "--depth", depth])
+    assert result.exit_code == 0, result.output
+    assert "note: skipped 3 file(s)" in result.output and "1 of 1" not in result.output
+    assert [p.name for p in (tmp_path / "3d").iterdir()] == ["coffee_LRF_Full_SBS.jpg"]
 
 
 def test_preview_and_python_api_take_a_photo(tmp_path, camera_photo, coffee, monkeypatch):
