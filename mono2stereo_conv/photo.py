@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 
 from .config import ConvertConfig
@@ -160,15 +161,26 @@ class PhotoBatch:
                 meta = read_meta(job.src)
                 deep, notes = self._deep(job, meta)
                 rgb = load_image(job.src, high_bit_depth=deep)
-                if min(rgb.shape[:2]) < MIN_SIDE:
-                    raise InputError(f"{job.src}: the photo is {rgb.shape[1]}x{rgb.shape[0]}, too small (at least "
-                                     f"{MIN_SIDE}x{MIN_SIDE} pixels needed)")
+                self._check(job, rgb)
             except (M2SError, OSError, ValueError) as exc:
                 self._report(i, FileReport(str(job.src), [], "failed", message=describe_failure(exc)))
                 bar.update(1)
                 continue
             self._meta[i] = (meta, notes, time.perf_counter())
             yield Frame(rgb=rgb, index=i, pts=i, time_base=IMAGE_TIME_BASE)
+
+    def _check(self, job: PhotoJob, rgb) -> None:
+        """The photo's size, and a depth file against it (as for video: its aspect, not the output's name)."""
+        height, width = rgb.shape[:2]
+        if min(height, width) < MIN_SIDE:
+            raise InputError(f"{job.src}: the photo is {width}x{height}, too small (at least {MIN_SIDE}x{MIN_SIDE} "
+                             "pixels needed)")
+        if self.cfg.depth.source == "file":
+            from .depth.file_source import validate_depth_input
+
+            info = SourceInfo(path=str(job.src), width=width, height=height, frame_count=1, fps=None, time_base=None,
+                              is_image=True, frame_count_exact=True, display_aspect_ratio=Fraction(width, height))
+            validate_depth_input(self.cfg.depth.path, info, job.outputs)
 
     def _deep(self, job: PhotoJob, meta: PhotoMeta) -> tuple[bool, list[str]]:
         """Whether the photo is read at 16 bits (its output format keeps them and the converter's path does too)."""

@@ -442,3 +442,14 @@ def test_16_bit_tiff_stays_16_bit_with_its_icc_profile_in_tiff_and_png(tmp_path,
     np.testing.assert_array_equal(pixels[:, :640], deep)
     np.testing.assert_array_equal(pixels[:, 640:], cv2.imread(str(tmp_path / "out" / "rocket_TBF_fulltb.tif"),
                                                               cv2.IMREAD_UNCHANGED)[427:, :, ::-1])
+
+
+def test_a_depth_file_of_another_picture_is_refused(tmp_path, camera_photo):
+    photo, depth = camera_photo
+    square = disparity_png(np.ones((300, 300), np.float32), tmp_path / "square.png")
+    result = run_m2s(["convert", photo, "-o", tmp_path / "x.png", "--depth", square])
+    assert result.exit_code == 1 and "depth maps are 300x300" in result.output and not (tmp_path / "x.png").exists()
+    before = depth.read_bytes()
+    result = run_m2s(["convert", photo, "-o", depth, "--depth", depth])
+    assert result.exit_code == 1 and "would overwrite the depth file" in result.output
+    assert depth.read_bytes() == before
