@@ -42,6 +42,9 @@ def camera_exif(orientation: int) -> Image.Exif:
     exif[0x010F] = MAKE  # Make
     exif[0x0132] = "2026:12:21 12:00:00"  # DateTime
     exif[0x0112] = orientation
+    sub = exif.get_ifd(0x8769)  # the Exif IFD
+    sub[0x9003] = "2026:12:21 11:59:58"  # DateTimeOriginal
+    sub[0xA002], sub[0xA003] = 4000, 3000  # PixelXDimension, PixelYDimension (set to the picture's when written)
     return exif
 
 
@@ -108,6 +111,8 @@ def check_metadata(im: Image.Image, icc: bytes) -> None:
     assert im.info.get("icc_profile") == icc
     exif = im.getexif()
     assert exif.get(0x010F) == MAKE and exif.get(0x0112) == 1  # kept, orientation reset: the eyes are upright
+    sub = exif.get_ifd(0x8769)
+    assert sub[0x9003] == "2026:12:21 11:59:58" and (sub[0xA002], sub[0xA003]) == im.size
 
 
 LAYOUT_CASES = [  # (layout, extension, size of the picture for 600x400 eyes)

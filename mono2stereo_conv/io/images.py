@@ -5,7 +5,8 @@ reads the metadata here (:func:`read_meta`): the EXIF block (its orientation res
 upright), the ICC profile, the format. A photo that is already stereo (an MPO of several images, or a name with
 a player tag of :mod:`~mono2stereo_conv.naming`) is refused; nothing is guessed from the content.
 
-Writing (:func:`write_images`): PNG, JPEG, WebP and TIFF through Pillow with the EXIF and ICC profile; 16-bit
+Writing (:func:`write_images`): PNG, JPEG, WebP and TIFF (uncompressed: Pillow's libtiff encoders cannot write
+an Exif IFD) through Pillow with the EXIF (pixel dimensions set to the picture's) and ICC profile; 16-bit
 pictures (uint16 (H, W, 3) RGB) as 16-bit PNG (OpenCV's encoder, the iCCP and eXIf chunks added) or TIFF
 (tifffile, with the ICC profile). MPO (:func:`mpo_bytes`): each eye a JPEG encoded by Pillow, joined as a CIPA
 DC-007 stereo file: MP Index IFD in the first image (type 0x020002 "multi-frame, disparity" for both, the left
@@ -131,18 +132,29 @@ def read_meta(path: str | Path) -> PhotoMeta:
     return PhotoMeta(exif.tobytes() if len(exif) else None, icc, fmt, (width, height), bits)
 
 
+def _exif_for(picture: np.ndarray, exif: bytes) -> bytes:
+    """``exif`` with the Exif IFD's pixel dimensions (when it has them) set to the picture's (2W for full SBS)."""
+    from PIL import Image
+
+    table = Image.Exif()
+    table.load(exif)
+    sub = table.get_ifd(0x8769)
+    for tag, value in ((0xA002, picture.shape[1]), (0xA003, picture.shape[0])):
+        if tag in sub:
+            sub[tag] = value
+    return table.tobytes()
+
+
 def _pillow_bytes(picture: np.ndarray, fmt: str, meta: PhotoMeta, quality: int) -> bytes:
     from PIL import Image
 
     options: dict = {"icc_profile": meta.icc} if meta.icc else {}
     if meta.exif:
-        options["exif"] = meta.exif
+        options["exif"] = _exif_for(picture, meta.exif)
     if fmt in ("jpg", "webp"):
         options["quality"] = quality
     if fmt == "jpg":
         options["subsampling"] = 0  # 4:4:4: the eyes' colour edges survive
-    if fmt == "tiff":
-        options["compression"] = "tiff_lzw"
     buffer = io.BytesIO()
     Image.fromarray(picture).save(buffer, _PILLOW_FORMAT[fmt], **options)
     return buffer.getvalue()
