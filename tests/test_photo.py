@@ -443,6 +443,7 @@ def test_16_bit_tiff_stays_16_bit_with_its_icc_profile_in_tiff_and_png(tmp_path,
     out = tmp_path / "png" / "rocket_LRF_Full_SBS.png"
     with Image.open(out) as im:
         assert im.info["icc_profile"] == srgb_icc() and im.size == (1280, 427)
+        assert im.getexif().get(0x0112) == 1  # the eXIf chunk, orientation reset
     pixels = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)[:, :, ::-1]
     np.testing.assert_array_equal(pixels[:, :640], deep)
     np.testing.assert_array_equal(pixels[:, 640:], cv2.imread(str(tmp_path / "out" / "rocket_TBF_fulltb.tif"),

@@ -176,7 +176,7 @@ def _deep_png_bytes(picture: np.ndarray, meta: PhotoMeta) -> bytes:
     if meta.icc:
         extra += _png_chunk(b"iCCP", b"ICC profile\0\0" + zlib.compress(meta.icc))
     if meta.exif:
-        extra += _png_chunk(b"eXIf", meta.exif.removeprefix(b"Exif\0\0"))
+        extra += _png_chunk(b"eXIf", _exif_for(picture, meta.exif).removeprefix(b"Exif\0\0"))
     head = 8 + 8 + 13 + 4  # signature, IHDR (length, type, 13 bytes, CRC)
     return data[:head] + extra + data[head:]
 
