@@ -2,14 +2,17 @@
 
 Public API (used by ``m2s convert``, the Ray driver and the Python API):
 
-* :func:`collect_inputs`: the videos of the named files and folders (a folder without videos is one image-sequence
-  input); a folder scan skips hidden entries (work folders ``.NAME.m2s-work``, ``.NAME.partial.mkv``), the
-  batch's own output folder, and videos whose name ends with a layout tag this tool writes (earlier outputs).
-* :func:`plan_batch`: inputs + ``-o`` -> :class:`Batch` (jobs mirroring the input tree, one ``.mkv`` per input).
+* :func:`collect_inputs`: the videos (and, into a folder output, the photos) of the named files and folders (a
+  folder without them is one image-sequence input); a folder scan skips hidden entries (work folders
+  ``.NAME.m2s-work``, ``.NAME.partial.mkv``), the batch's own output folder, and files whose name ends with a
+  layout tag this tool writes (earlier outputs, stereo photos) or MPO files (already stereo).
+* :func:`plan_batch`: inputs + ``-o`` -> :class:`Batch` (jobs mirroring the input tree, one ``.mkv`` per video,
+  one picture per photo: :mod:`mono2stereo_conv.photo`; a job is a photo job when its output is an image).
 * :func:`refuse_collisions`: two jobs never share an output: the later one (in job order) is refused with a line
   naming both, before anything is converted; so is a job whose output is another job's input.
 * :func:`precheck`: the jobs decided without converting (skipped, refused) and the ones left to convert.
-* :func:`run_batch`: convert the jobs with one loaded converter; :func:`exit_code`, :func:`summary_line`.
+* :func:`run_batch`: convert the jobs with one loaded converter (the videos, then the photos in one
+  :class:`~mono2stereo_conv.photo.PhotoBatch`); :func:`exit_code`, :func:`summary_line`.
 """
 
 from __future__ import annotations
@@ -52,16 +55,20 @@ def is_tagged_output(path: Path, tags: Sequence[str] | None = None) -> bool:
     return any(stem.endswith(t) for t in (output_tags() if tags is None else tags))
 
 
-def collect_inputs(inputs: Iterable[str | Path], recursive: bool = False, *,
-                   exclude: Iterable[str | Path] = ()) -> tuple[list[tuple[Path, Path]], bool, list[Path]]:
-    """(input, path relative to its root) for every input; whether a folder of videos was scanned; the videos
-    the scan skipped.
+def collect_inputs(inputs: Iterable[str | Path], recursive: bool = False, *, exclude: Iterable[str | Path] = (),
+                   photos: bool = False) -> tuple[list[tuple[Path, Path]], bool, list[Path]]:
+    """(input, path relative to its root) for every input; whether a folder of videos (or photos) was scanned; the
+    files the scan skipped.
 
-    A named file is always an input. A folder is scanned for videos (recursively with ``recursive``); a folder
-    without videos is one input, an image sequence. The scan skips hidden files and folders (this tool's work
-    folders and partial files are hidden), everything below the folders of ``exclude`` (the batch's output
-    folder), and videos named with a tag of :func:`output_tags` (reported in the third value).
+    A named file is always an input. A folder is scanned for videos, and with ``photos`` for photos too
+    (recursively with ``recursive``); a folder without them is one input, an image sequence. The scan skips hidden
+    files and folders (this tool's work folders and partial files are hidden), everything below the folders of
+    ``exclude`` (the batch's output folder), and files named with a tag of :func:`output_tags` or MPO files
+    (stereo already; reported in the third value).
     """
+    from .photo import PHOTO_EXTENSIONS
+
+    wanted = VIDEO_EXTENSIONS + (PHOTO_EXTENSIONS if photos else ())
     items: list[tuple[Path, Path]] = []
     skipped: list[Path] = []
     scanned = False
@@ -75,11 +82,12 @@ def collect_inputs(inputs: Iterable[str | Path], recursive: bool = False, *,
         vids, tagged = [], []
         for f in sorted(p.glob("**/*" if recursive else "*")):
             rel = f.relative_to(p)
-            if not f.is_file() or f.suffix.lower() not in VIDEO_EXTENSIONS or _hidden(rel):
+            if not f.is_file() or f.suffix.lower() not in wanted or _hidden(rel):
                 continue
             if _below(f.resolve(), excluded, root=p.resolve()):
                 continue
-            (tagged if is_tagged_output(f, tags) else vids).append((f, rel))
+            stereo = is_tagged_output(f, tags) or f.suffix.lower() == ".mpo"
+            (tagged if stereo else vids).append((f, rel))
         if not vids and not tagged:
             items.append((p, Path(p.name)))  # an image sequence
         scanned = scanned or bool(vids or tagged)
@@ -107,17 +115,46 @@ def plan_batch(inputs: Iterable[str | Path], output: str | Path, cfg: ConvertCon
     file, ``output`` is the file name, kept unless a name style is asked for. Raises :class:`ValueError` when a
     batch is given an output with an extension.
     """
+    from .photo import is_photo
+
     out = Path(output)
-    items, scanned, skipped = collect_inputs(inputs, recursive, exclude=[out])
-    many = len(items) > 1 or scanned
+    items, scanned, skipped = collect_inputs(inputs, recursive, exclude=[out], photos=not out.suffix)
+    # a photo into a folder is a batch of one
+    many = len(items) > 1 or scanned or (not out.suffix and any(is_photo(s) and s.is_file() for s, _ in items))
     if many and out.suffix:
         raise ValueError(f"{out}: with several inputs or a folder, -o must be a folder (no extension)")
+    style = cfg.output.name_style or (BATCH_STYLE if many else "none")
+    return Batch([(src, _output_name(src, rel, out, cfg, style, many)) for src, rel in items], many, skipped)
+
+
+def _output_name(src: Path, rel: Path, out: Path, cfg: ConvertConfig, style: str, many: bool) -> Path:
+    """OUT itself for a single input, else OUT/<the input's relative path> with the batch's extension (.mkv for
+    videos; photos: ``output.image_format`` or the input's format); plus the style's tag (none for an MPO: the
+    file itself says it is stereo)."""
+    from .photo import is_photo, output_suffix
+
     o = cfg.output
-    style = o.name_style or (BATCH_STYLE if many else "none")
-    jobs = [(src, styled_path(out / rel.parent / f"{rel.stem if rel.suffix else rel.name}.mkv" if many else out,
-                              o.layout, style, o.anaglyph))
-            for src, rel in items]
-    return Batch(jobs, many, skipped)
+    if many:
+        photo = is_photo(src) and src.is_file()
+        out = out / rel.parent / f"{rel.stem if rel.suffix else rel.name}{output_suffix(src, cfg) if photo else '.mkv'}"
+    if out.suffix.lower() == ".mpo":
+        return out
+    return styled_path(out, o.layout, style, o.anaglyph)
+
+
+def is_photo_job(dst: Path) -> bool:
+    """Whether a job writes a photo (its output is an image), not a video."""
+    from .photo import is_photo_output
+
+    return is_photo_output(dst)
+
+
+def job_outputs(dst: Path, cfg: ConvertConfig) -> list[Path]:
+    """The file(s) a job writes (two-stream: ``_L`` / ``_R``; an MPO: one)."""
+    from .photo import photo_outputs
+    from .planner import output_paths
+
+    return photo_outputs(Path(dst), cfg) if is_photo_job(dst) else output_paths(Path(dst), cfg)
 
 
 def _key(path: Path) -> str:
@@ -128,13 +165,11 @@ def _key(path: Path) -> str:
 def refuse_collisions(jobs: Sequence[Job], cfg: ConvertConfig) -> dict[int, FileReport]:
     """The jobs (by index) refused because an earlier job writes the same output, or because their output is
     another job's input; every other job keeps distinct outputs. Outputs are compared ignoring case."""
-    from .planner import output_paths
-
     inputs = {_key(src): src for src, _ in jobs}
     owners: dict[str, Path] = {}
     refused: dict[int, FileReport] = {}
     for i, (src, dst) in enumerate(jobs):
-        outs = output_paths(Path(dst), cfg)
+        outs = job_outputs(Path(dst), cfg)
         clash = next(((o, owners[_key(o)]) for o in outs if _key(o) in owners), None)
         overwrite = next(((o, inputs[_key(o)]) for o in outs if _key(o) in inputs), None)
         if clash:
@@ -150,33 +185,39 @@ def refuse_collisions(jobs: Sequence[Job], cfg: ConvertConfig) -> dict[int, File
 
 
 def output_done(dst: Path, cfg: ConvertConfig) -> bool:
-    """Whether every output of ``dst`` exists complete (an output of a source that lost frames is not)."""
+    """Whether every output of ``dst`` exists complete (an output of a source that lost frames is not; a photo is
+    written whole or not at all)."""
     from .io.join import read_status
-    from .planner import output_paths
 
-    return all(p.exists() and read_status(p) == "ok" for p in output_paths(Path(dst), cfg))
+    if is_photo_job(dst):
+        return all(p.exists() for p in job_outputs(dst, cfg))
+    return all(p.exists() and read_status(p) == "ok" for p in job_outputs(dst, cfg))
 
 
 def precheck(cfg: ConvertConfig, jobs: Sequence[Job], skip_existing: bool,
-             on_report: Reporter | None = None) -> tuple[list[FileReport], list[Job]]:
+             on_report: Reporter | None = None, *, resume: bool = False) -> tuple[list[FileReport], list[Job]]:
     """(reports of the jobs decided without converting: refused or skipped, the jobs left to convert).
 
     Collisions are refused first (:func:`refuse_collisions`), then each job's paths are validated; a missing
-    input is reported as such even when the weights are missing too.
+    input is reported as such even when the weights are missing too. A photo's existing output is finished, so
+    ``resume`` skips it too.
     """
     from .engine import validate_paths
+    from .photo import photo_job
 
     on_report = on_report or (lambda r: None)
     refused = refuse_collisions(jobs, cfg)
     reports, todo = [], []
     for i, (src, dst) in enumerate(jobs):
+        photo = is_photo_job(dst)
         if i in refused:
             reports.append(refused[i])
-        elif skip_existing and output_done(dst, cfg):
-            reports.append(FileReport(input=str(src), outputs=[str(dst)], status="skipped", message="output exists"))
+        elif (skip_existing or (resume and photo)) and output_done(dst, cfg):
+            reports.append(FileReport(input=str(src), outputs=[str(p) for p in job_outputs(dst, cfg)],
+                                      status="skipped", message="output exists"))
         else:
             try:
-                validate_paths(Path(src), Path(dst), cfg)
+                (photo_job if photo else validate_paths)(Path(src), Path(dst), cfg)
                 todo.append((Path(src), Path(dst)))
                 continue
             except M2SError as exc:
@@ -198,15 +239,19 @@ def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = 
 
     from .converter import StereoConverter
     from .engine import convert_file
+    from .photo import PhotoBatch, check_batch, photo_job
 
     on_report = on_report or (lambda r: None)
-    reports, todo = precheck(cfg, jobs, skip_existing, on_report)
+    check_batch(cfg, sum(is_photo_job(dst) for _, dst in jobs))
+    reports, todo = precheck(cfg, jobs, skip_existing, on_report, resume=resume)
     if not todo:
         return reports
     converter = StereoConverter(cfg)
     converter.load()
-    with tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2) as bar:
-        for src, dst in todo:
+    photos = [photo_job(src, dst, cfg) for src, dst in todo if is_photo_job(dst)]
+    videos = [(src, dst) for src, dst in todo if not is_photo_job(dst)]
+    with tqdm(total=len(videos), unit="file", desc="batch", disable=not progress or len(videos) < 2) as bar:
+        for src, dst in videos:
             try:
                 rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
             except Exception as exc:  # noqa: BLE001 - a bug met by one file does not stop the batch
@@ -214,6 +259,8 @@ def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = 
             reports.append(rep)
             on_report(rep)
             bar.update(1)
+    if photos:
+        reports += PhotoBatch(cfg, converter, on_report=on_report, progress=progress).run(photos)
     return reports
 
 
@@ -230,5 +277,5 @@ def exit_code(reports: Sequence[FileReport]) -> int:
     return 1 if any(not r.ok for r in reports) else 0
 
 
-__all__ = ["Batch", "VIDEO_EXTENSIONS", "collect_inputs", "exit_code", "is_tagged_output", "output_done",
-           "output_tags", "plan_batch", "precheck", "refuse_collisions", "run_batch", "summary_line"]
+__all__ = ["Batch", "VIDEO_EXTENSIONS", "collect_inputs", "exit_code", "is_photo_job", "is_tagged_output",
+           "job_outputs", "output_done", "output_tags", "plan_batch", "precheck", "refuse_collisions", "run_batch", "summary_line"]

@@ -12,7 +12,17 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from ..config import ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, ConvertConfig, build_config, load_preset
+from ..config import (
+    ANAGLYPHS,
+    BACKENDS,
+    CODECS,
+    DEPTH_SOURCES,
+    IMAGE_FORMATS,
+    LAYOUTS,
+    ConvertConfig,
+    build_config,
+    load_preset,
+)
 from ..encoders import X264_PRESETS
 from ..errors import M2SError, describe_unexpected
 from ..naming import STYLES as NAME_STYLES
@@ -31,6 +41,7 @@ CONFIG_KEYS = {
     "name_style": ("output", "name_style"), "vr_fov": ("output", "vr_fov"), "vr_distance": ("output", "vr_distance"),
     "deinterlace": ("input", "deinterlace"), "inpaint": ("fill", "method"), "inpaint_steps": ("fill", "steps"),
     "device": (None, "device"), "backend": ("synthesis", "backend"),
+    "image_format": ("output", "image_format"), "image_quality": ("output", "image_quality"),
 }
 
 
@@ -137,10 +148,15 @@ _OPTIONS = [
 @click.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "output", required=True, type=click.Path(),
-              help="Output file (.mkv/.mp4/.mov/.webm); a folder when there are several inputs or a folder input.")
+              help="Output file (.mkv/.mp4/.mov/.webm; for a photo .png/.jpg/.webp/.tif/.mpo); a folder when there "
+                   "are several inputs or a folder input.")
 @click.option("--preset", is_eager=True, callback=_apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
+@_opt("--image-format", param="image_format", type=click.Choice(IMAGE_FORMATS),
+      help="Photos into a folder: the output format (mpo = the two eyes as a 3D camera's MP file) [default: the "
+           "input's format; png for 16-bit photos]. A single -o name's extension decides.")
+@_opt("--image-quality", param="image_quality", type=click.IntRange(1, 100), help="JPEG / WebP / MPO quality.")
 @click.option("--recursive", "-r", is_flag=True, help="Scan input folders recursively (the tree is mirrored in OUT).")
 @click.option("--skip-existing", is_flag=True, help="Skip inputs whose output already exists.")
 @click.option("--resume", is_flag=True, help="Continue interrupted conversions where they stopped.")
@@ -155,7 +171,7 @@ _OPTIONS = [
 @click.pass_context
 def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
             unit_frames, cpus_per_unit, **options):
-    """Convert INPUTS (videos, images, folders) to stereo 3D video."""
+    """Convert INPUTS (videos, photos, folders) to stereo 3D video, and photos to stereo photos."""
     from .. import batch
 
     cfg = _config(ctx, preset, options)
@@ -164,11 +180,14 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     if plan.skipped:
-        click.echo(f"note: skipped {len(plan.skipped)} video(s) named as this tool's outputs (e.g. {plan.skipped[0]});"
-                   " name a file to convert it", err=True)
+        click.echo(f"note: skipped {len(plan.skipped)} file(s) named as this tool's outputs, or MPO (stereo already; "
+                   f"e.g. {plan.skipped[0]}); name a file to convert it", err=True)
     if not plan.jobs:
-        raise click.UsageError("no input videos left to convert")
+        raise click.UsageError("no input videos or photos left to convert")
     if cluster:
+        photos = [src for src, dst in plan.jobs if batch.is_photo_job(dst)]
+        if photos:
+            raise click.UsageError(f"{photos[0]}: --cluster converts videos; convert photos without --cluster")
         sys.exit(run_cluster(cfg, plan.jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
                              skip_existing=skip_existing, resume=resume, progress=not no_progress))
     sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
