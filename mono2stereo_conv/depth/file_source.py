@@ -76,7 +76,20 @@ def depth_media_shape(path: str | Path) -> tuple[int, int, int | None]:
             count = sum(1 for p in container.demux(stream) if p.size and not p.is_discard)
         except av.error.FFmpegError:
             count = None
+    if width < 1 or height < 1:  # a damaged header: the size of what decodes
+        width, height = _decoded_size(path)
     return width, height, count
+
+
+def _decoded_size(path: Path) -> tuple[int, int]:
+    with open_container(str(path)) as container:
+        try:
+            frame = next(container.decode(video=0), None)
+        except av.error.FFmpegError:
+            frame = None
+    if frame is None:
+        raise InputError(f"{path}: no depth map could be decoded (the depth file is damaged or truncated)")
+    return frame.width, frame.height
 
 
 def validate_depth_input(depth_path: str | Path, source: SourceInfo, outputs: Iterable[str | Path] = ()) -> None:

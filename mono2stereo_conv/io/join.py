@@ -169,7 +169,9 @@ def _map_source(src, main, main_path: Path, streams: _StreamMap) -> None:
         pictures = []
     for ins in list(src.streams.audio) + list(src.streams.subtitles) + pictures:
         name = getattr(ins.codec_context, "name", None)  # None: no decoder in this build (packets still copy)
-        if name is None or name in main.supported_codecs or ins in pictures:
+        # a damaged header without a sample rate cannot be copied: what decodes is transcoded
+        damaged = ins.type == "audio" and name is not None and not ins.codec_context.sample_rate
+        if not damaged and (name is None or name in main.supported_codecs or ins in pictures):
             try:
                 streams.copied[ins.index] = out = main.add_stream_from_template(ins, opaque=True)
                 _copy_stream_metadata(ins, out)
@@ -190,7 +192,9 @@ def _map_source(src, main, main_path: Path, streams: _StreamMap) -> None:
         _copy_stream_metadata(ins, out_audio)
         resampler = av.AudioResampler(format=out_audio.format, layout=out_audio.layout, rate=out_audio.rate)
         streams.transcoded[ins.index] = (out_audio, resampler)
-        streams.warnings.append(f"audio stream #{ins.index} ({name}) cannot be stored in {main_path.suffix}: "
+        streams.warnings.append(f"audio stream #{ins.index} ({name}) has no sample rate in its header (damaged?): "
+                                f"transcoded to {codec} from what decodes" if damaged else
+                                f"audio stream #{ins.index} ({name}) cannot be stored in {main_path.suffix}: "
                                 f"transcoded to {codec} (use .mkv to copy it unchanged)")
     _copy_attachments(src, main, main_path, streams)
 
@@ -320,6 +324,7 @@ def _cut_by_edit_list(pkt: av.Packet) -> bool:
 
 def _mux_all(packets: Iterator[tuple[int, av.Packet]], outs: list, streams: _StreamMap) -> None:
     last_dts: dict[int, int] = {}
+    lost: dict[int, int] = {}  # source stream -> audio packets that did not decode
     for tag, pkt in packets:
         if tag >= 0:
             target, out_stream = streams.video[tag]
@@ -328,7 +333,12 @@ def _mux_all(packets: Iterator[tuple[int, av.Packet]], outs: list, streams: _Str
             outs[target].mux(pkt)
         elif -1 - tag in streams.transcoded:
             out_audio, resampler = streams.transcoded[-1 - tag]
-            for frame in pkt.decode():
+            try:
+                frames = pkt.decode()
+            except av.error.FFmpegError:  # as ffmpeg does: the packet's sound is lost, the rest goes on
+                lost[-1 - tag] = lost.get(-1 - tag, 0) + 1
+                continue
+            for frame in frames:
                 _encode_audio(outs[0], out_audio, resampler.resample(frame))
         else:
             pkt.stream = streams.copied[-1 - tag]
@@ -337,6 +347,8 @@ def _mux_all(packets: Iterator[tuple[int, av.Packet]], outs: list, streams: _Str
         _encode_audio(outs[0], out_audio, resampler.resample(None))
         for opkt in out_audio.encode(None):
             outs[0].mux(opkt)
+    streams.warnings += [f"audio stream #{index}: {n} packet(s) could not be decoded; their sound is missing"
+                         for index, n in sorted(lost.items())]
 
 
 def _encode_audio(out, out_audio, frames) -> None:

@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 MIN_SIDE = 16  # smaller frames cannot hold a meaningful stereo image (and the model grid needs a few patches)
+MAX_FPS = 1000  # a container's rate above this (or a frame shorter than one tick) is a damaged header
+RATE_AGREEMENT = 4  # nor is one this many times off the rate of the decoded timestamps
+MAX_PIXEL_ASPECT = 8  # pixel aspect ratios outside [1/8, 8] are damaged headers (anamorphic video is ~0.7-2)
 DEINTERLACE_MODES = ("auto", "on", "off")
 PEEK_FRAMES = 8  # frames decoded when opening, to read rotation, interlacing and HDR side data
 # Resume seeks land this far (seconds) before the resume point, growing on each retry; then from the start.
@@ -154,6 +157,25 @@ def _rotation_steps(degrees: float | int | None) -> int:
     return int(round(float(degrees) / 90.0)) % 4
 
 
+def _frame_rate(stream, peek: list) -> tuple[float | None, str]:
+    """(frames per second, a warning or ""): the container's average (else guessed) rate when it is possible
+    and agrees with the decoded frames' timestamps within :data:`RATE_AGREEMENT`, else the rate of those
+    timestamps (their median step)."""
+    rate = stream.average_rate or stream.guessed_rate
+    if not rate:
+        return None, ""
+    tb = stream.time_base
+    steps = np.diff(sorted(f.best_effort_timestamp for f in peek if f.best_effort_timestamp is not None))
+    steps = steps[steps > 0]
+    decoded = Fraction(1) / (Fraction(int(np.median(steps))) * tb) if steps.size else None
+    possible = 0 < rate <= MAX_FPS and rate * tb <= 1  # a frame lasts at least one tick of the time base
+    if possible and (decoded is None or 1 / RATE_AGREEMENT <= rate / decoded <= RATE_AGREEMENT):
+        return float(rate), ""
+    shown = f"{float(decoded):.3f} fps from the decoded timestamps" if decoded else "no rate"
+    return (float(decoded) if decoded else None,
+            f"the container's frame rate ({rate}) is impossible (a damaged header?): {shown} used")
+
+
 def _check_size(path: str, width: int, height: int) -> None:
     if width < MIN_SIDE or height < MIN_SIDE:
         raise InputError(
@@ -264,18 +286,21 @@ class VideoReader:
         s = self.stream
         cc = s.codec_context
         peek = self._peek()
-        first = peek[0] if peek else None
-        rotation = _rotation_steps(getattr(first, "rotation", 0) if first is not None else 0) * 90
-        width, height = (first.width, first.height) if first is not None else (cc.width, cc.height)
-        if rotation in (90, 270):
-            width, height = height, width
-        if width and height:
-            _check_size(self.path, width, height)
-        fps = float(s.average_rate) if s.average_rate else (float(s.guessed_rate) if s.guessed_rate else None)
+        if not peek:  # the size, rate and format are those of decoded frames, never a header's alone
+            raise InputError(f"{self.path}: no frame of its video stream ({cc.name}) could be decoded (the file is "
+                             "damaged or truncated)")
+        first = peek[0]
+        self._frame_size = (first.width, first.height)  # every frame is given this size (before rotation)
+        rotation = _rotation_steps(getattr(first, "rotation", 0)) * 90
+        width, height = (first.height, first.width) if rotation in (90, 270) else (first.width, first.height)
+        _check_size(self.path, width, height)
+        if not s.time_base or s.time_base <= 0:
+            raise InputError(f"{self.path}: the video stream's time base ({s.time_base}) is impossible")
+        fps, note = _frame_rate(s, peek)
         duration = self._duration()
         frame_count, exact = self._frame_count(duration, fps)
-        pix = (first.format.name if first is not None else cc.pix_fmt) or ""
-        start = first.best_effort_timestamp if first is not None else None
+        pix = first.format.name or ""
+        start = first.best_effort_timestamp
         start = s.start_time if start is None else start
         info = SourceInfo(
             path=self.path, width=width, height=height, frame_count=frame_count, fps=fps, time_base=s.time_base,
@@ -285,6 +310,8 @@ class VideoReader:
             video_stream_index=s.index, codec=cc.name, pix_fmt=pix or None,
             undecodable_streams=_undecodable(self._container, s.index))
         self._describe_picture(info, peek)
+        if note:
+            info.warnings.append(note)
         if info.undecodable_streams:
             names = ", ".join(f"#{i} {t}" for i, t, _ in info.undecodable_streams)
             info.warnings.append(f"streams without a decoder (copied as they are): {names}")
@@ -302,7 +329,7 @@ class VideoReader:
     def _duration(self) -> float | None:
         """The video stream's duration in seconds: its own, Matroska's DURATION tag, else the container's."""
         s = self.stream
-        if s.duration is not None and s.time_base is not None:
+        if s.duration is not None and s.duration > 0 and s.time_base is not None:
             return float(s.duration * s.time_base)
         tag = s.metadata.get("DURATION")
         if tag:
@@ -311,7 +338,7 @@ class VideoReader:
                 return int(h) * 3600 + int(m) * 60 + float(sec)
             except ValueError:
                 pass
-        if self._container.duration:
+        if self._container.duration and self._container.duration > 0:
             return self._container.duration / 1_000_000
         return None
 
@@ -350,8 +377,11 @@ class VideoReader:
         info.color_matrix = _MATRIX.get(src.colorspace)
         info.color_range = _RANGE.get(src.color_range)
         info.chroma_location = _CHROMA_LOC.get(self._chroma_location())
-        sar = s.sample_aspect_ratio or cc.sample_aspect_ratio
+        sar = s.sample_aspect_ratio or cc.sample_aspect_ratio  # PyAV's frames do not carry it
         info.sample_aspect_ratio = Fraction(sar) if sar else Fraction(1)
+        if not 1 / MAX_PIXEL_ASPECT <= info.sample_aspect_ratio <= MAX_PIXEL_ASPECT:
+            info.warnings.append(f"pixel aspect ratio {sar} is impossible (a damaged header?): square pixels used")
+            info.sample_aspect_ratio = Fraction(1)
         if info.width and info.height:
             w, h = (info.height, info.width) if info.rotation in (90, 270) else (info.width, info.height)
             dar = Fraction(w, h) * info.sample_aspect_ratio
@@ -470,7 +500,15 @@ class VideoReader:
         pix = frame.format.name
         rng = frame.color_range if frame.color_range in (_RANGE_LIMITED, _RANGE_FULL) else (
             _RANGE_FULL if pix.startswith("yuvj") else _RANGE_LIMITED)
-        out = frame.reformat(format="rgb48le" if deep else "rgb24", src_colorspace=matrix, src_color_range=rng)
+        size = {}
+        if (frame.width, frame.height) != self._frame_size:  # a damaged header mid-stream: FFmpeg scales too
+            size = {"width": self._frame_size[0], "height": self._frame_size[1]}
+            note = (f"the picture size changes from {'x'.join(map(str, self._frame_size))} to {frame.width}x"
+                    f"{frame.height} (a damaged header?): such frames are scaled back, as FFmpeg does")
+            if note not in self.decode_errors:
+                self.decode_errors.append(note)
+        out = frame.reformat(format="rgb48le" if deep else "rgb24", src_colorspace=matrix, src_color_range=rng,
+                             **size)
         rgb = out.to_ndarray()
         steps = self.info.rotation // 90
         if steps:
