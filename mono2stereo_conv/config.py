@@ -363,6 +363,39 @@ class InputConfig:
             raise ConfigError(f"input.deinterlace must be 'auto', 'on' or 'off', got {self.deinterlace!r}")
 
 
+SUBTITLE_MODES = ("auto", "3d", "copy", "none")
+
+
+@dataclass(frozen=True)
+class SubtitleConfig:
+    """What becomes of the input's subtitles (see :mod:`mono2stereo_conv.subtitles` and the README).
+
+    Attributes:
+        mode: ``"3d"`` - every text track redrawn in each eye of a packed layout at a depth (Matroska outputs);
+            ``"copy"`` - copied as they are; ``"none"`` - dropped; ``"auto"`` - 3d for sbs/tb layouts into
+            Matroska, else copy.
+        depth: ``"auto"`` (just in front of the content under each event), ``"screen"`` (0) or a fixed
+            disparity in percent of the width (crossed > 0).
+        margin_pct: auto: how far in front of the nearest covered content, % of the width.
+        step_pct: auto: the largest depth change between events less than a second apart, % of the width.
+    """
+
+    mode: str = "auto"
+    depth: str | float = "auto"
+    margin_pct: float = 0.2
+    step_pct: float = 0.25
+
+    def __post_init__(self) -> None:
+        if self.mode not in SUBTITLE_MODES:
+            raise ConfigError(f"subtitles.mode must be one of {', '.join(SUBTITLE_MODES)}, got {self.mode!r}")
+        if self.depth not in ("auto", "screen") and not (_is_number(self.depth) and -5 <= self.depth <= 10):
+            raise ConfigError(f"subtitles.depth must be 'auto', 'screen' or a percentage of the width in [-5, 10], "
+                              f"got {self.depth!r}")
+        for key in ("margin_pct", "step_pct"):
+            if not (_is_number(getattr(self, key)) and 0 <= getattr(self, key) <= 5):
+                raise ConfigError(f"subtitles.{key} must be in [0, 5] percent of the width, got {getattr(self, key)!r}")
+
+
 @dataclass(frozen=True)
 class ConvertConfig:
     """Everything a conversion needs, besides the input and output paths."""
@@ -374,6 +407,7 @@ class ConvertConfig:
     fill: FillConfig = field(default_factory=FillConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
+    subtitles: SubtitleConfig = field(default_factory=SubtitleConfig)
     device: str = "auto"
 
     def __post_init__(self) -> None:

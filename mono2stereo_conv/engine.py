@@ -39,6 +39,7 @@ from .io.source_meta import probe
 from .io.spherical import tag_first_segment
 from .manifest import Manifest, work_dir_for
 from .planner import IMAGE_TIME_BASE, OutputPlan, output_paths, plan_output
+from .subtitles.tracks import join_plan, make_probe
 from .util import background
 
 log = logging.getLogger(__name__)
@@ -240,8 +241,9 @@ def write_output(segments: list[Path], source: str | None, plan: OutputPlan, cfg
     """Join the finished segments (and the source's other streams) into the final file(s); returns warnings."""
     if cfg.output.stereo_metadata:
         tag_first_segment(segments, plan.layout)  # vr180: the spherical projection
+    subtitles = join_plan(source, segments, cfg, plan.container, (plan.encode.width, plan.encode.height))
     return join_segments(segments, source, plan.outputs, stereo_metadata=cfg.output.stereo_metadata,
-                         rate=plan.encode.rate, sar=plan.encode.sar, partial=partial)
+                         rate=plan.encode.rate, sar=plan.encode.sar, partial=partial, subtitles=subtitles)
 
 
 class _Conversion:
@@ -297,16 +299,17 @@ class _Conversion:
         frames = itertools.chain([head], frames) if head is not None else frames
         writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, len(manifest.segments),
                                manifest.add)
+        probe = make_probe(str(self.src) if isinstance(reader, VideoReader) else None, self.cfg, plan.container)
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
             for item in conv.process(frames, manifest.resume_state):
-                yield item, conv.pictures(item, plan.layout, plan.encode)
+                yield item, conv.pictures(item, plan.layout, plan.encode), probe.record(item) if probe else None
 
         total, state = manifest.next_index, None
         bar = self._progress_bar(reader.info.frame_count, total)
         try:
-            for item, images in background(produce(), depth=PREFETCH_FRAMES):
-                writer.write(images, item.index, item.frame.pts, item.state)
+            for item, images, record in background(produce(), depth=PREFETCH_FRAMES):
+                writer.write(images, item.index, item.frame.pts, item.state, record)
                 total, state = total + 1, item.state
                 bar.update(1)
             writer.close(state)

@@ -12,7 +12,8 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from ..config import ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, ConvertConfig, build_config, load_preset
+from ..config import (ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, SUBTITLE_MODES, ConvertConfig, build_config,
+                      load_preset)
 from ..encoders import X264_PRESETS
 from ..errors import M2SError
 from ..naming import BATCH_STYLE, styled_path
@@ -35,6 +36,8 @@ CONFIG_KEYS = {
     "name_style": ("output", "name_style"), "vr_fov": ("output", "vr_fov"), "vr_distance": ("output", "vr_distance"),
     "deinterlace": ("input", "deinterlace"), "inpaint": ("fill", "method"), "inpaint_steps": ("fill", "steps"),
     "device": (None, "device"), "backend": ("synthesis", "backend"),
+    # subtitles (mono2stereo_conv.subtitles)
+    "subtitles": ("subtitles", "mode"), "subtitle_depth": ("subtitles", "depth"),
 }
 
 
@@ -78,6 +81,21 @@ class _Convergence(click.ParamType):
 
 
 CONVERGENCE = _Convergence()
+
+
+class _SubtitleDepth(click.ParamType):
+    name = "auto|screen|PCT"
+
+    def convert(self, value, param, ctx):
+        if value in ("auto", "screen") or isinstance(value, float):
+            return value
+        try:
+            return float(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither 'auto', 'screen' nor a percentage of the width", param, ctx)
+
+
+SUBTITLE_DEPTH = _SubtitleDepth()
 
 
 def conversion_options(func):
@@ -135,6 +153,12 @@ _OPTIONS = [
         help="Deinterlace the input: auto (when its frames are flagged interlaced), on, off."),
     _opt("--backend", param="backend", type=click.Choice(BACKENDS),
         help="Warp, fill, packing and colour conversion: numpy (CPU), torch (on --device), auto (torch on CUDA)."),
+    # subtitles
+    _opt("--subtitles", param="subtitles", type=click.Choice(SUBTITLE_MODES),
+        help="3d: each text subtitle drawn in both eyes at a depth (sbs/tb into .mkv); copy: as they are; none: "
+             "dropped; auto: 3d where it applies, else copy."),
+    _opt("--subtitle-depth", param="subtitle_depth", type=SUBTITLE_DEPTH,
+        help="3d subtitles: auto (just in front of what each covers), screen, or a disparity in % of the width."),
 ]
 
 

@@ -25,6 +25,7 @@ from ..io.segments import Segment, SegmentWriter
 from ..manifest import settings_key
 from ..planner import IMAGE_TIME_BASE
 from ..stages import DisparityRecord
+from ..subtitles.tracks import make_probe
 from ..util import background, replace_durably
 from .units import Unit
 
@@ -167,17 +168,19 @@ def _encode_unit(converter: StereoConverter, reader, plan, unit: Unit, folder: P
                 states["end"] = rec.state
                 return
 
+    probe = make_probe(str(reader.info.path) if not isinstance(reader, ImageReader) else None, cfg, plan.container)
+
     def produce():
         records = converter.analyse(unit_frames(reader, unit), state, from_index=start)
         for item in converter.render(kept(records)):
-            yield item, converter.pictures(item, plan.layout, plan.encode)
+            yield item, converter.pictures(item, plan.layout, plan.encode), probe.record(item) if probe else None
 
     segments: list[Segment] = []
     writer = SegmentWriter(folder, plan.encode, cfg.output.segment_frames, 0, segments.append)
     count = 0
     try:
-        for item, images in background(produce(), depth=PREFETCH_FRAMES):
-            writer.write(images, item.index, item.frame.pts, item.state)
+        for item, images, record in background(produce(), depth=PREFETCH_FRAMES):
+            writer.write(images, item.index, item.frame.pts, item.state, record)
             count += 1
             if count % PROGRESS_EVERY == 0 or count == unit.frames:
                 on_frames(count)

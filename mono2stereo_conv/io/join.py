@@ -2,7 +2,8 @@
 
 The join is a remux: the video packets of all segments, in order, interleaved by time with every audio and
 subtitle packet of the source, copied packet for packet (a stream the container cannot hold is transcoded, for
-audio, or reported and dropped, for subtitles). The result is written under a ``.NAME.partial`` name and
+audio, or reported and dropped, for subtitles), and the tracks a :class:`JoinSubtitles` adds (3D subtitles, in
+place of the source's text streams). The result is written under a ``.NAME.partial`` name and
 renamed only when complete, so a file under the final name is always whole.
 
 What the output keeps of the source: global tags, chapters, each copied stream's tags (language, title) and
@@ -20,6 +21,7 @@ into stereo side data on demux, and the mov muxer (``strict=unofficial``) writes
 from __future__ import annotations
 
 import heapq
+import io
 import json
 from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, closing
@@ -54,13 +56,44 @@ class _StreamMap:
     warnings: list[str] = field(default_factory=list)
 
 
+@dataclass
+class OutputTrack:
+    """One ASS track for the join: its header (the script without events), packets and stream tags."""
+
+    header: bytes
+    packets: list[tuple[int, int, bytes]]  # (start ms, duration ms, Matroska ASS block payload)
+    metadata: dict[str, str] = field(default_factory=dict)
+    dispositions: tuple[str, ...] = ()
+
+    def av_packets(self, stream) -> list[av.Packet]:
+        out = []
+        for start, duration, payload in self.packets:
+            pkt = av.Packet(payload)
+            pkt.pts = pkt.dts = start
+            pkt.duration = duration
+            pkt.time_base = Fraction(1, 1000)
+            pkt.stream = stream
+            out.append(pkt)
+        return out
+
+
+@dataclass
+class JoinSubtitles:
+    """What the join does with subtitles: source streams it leaves out and the tracks it adds."""
+
+    drop: set[int] = field(default_factory=set)  # source stream indices not copied
+    drop_all: bool = False  # --subtitles none
+    tracks: list[OutputTrack] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
 def partial_path(final: Path) -> Path:
     return final.with_name(f".{final.stem}.partial{final.suffix}")
 
 
 def join_segments(segments: Sequence[Path], source: str | None, outputs: Sequence[Path], *,
                   stereo_metadata: bool = True, rate: Fraction | None = None, sar: Fraction | None = None,
-                  partial: bool = False) -> list[str]:
+                  partial: bool = False, subtitles: JoinSubtitles | None = None) -> list[str]:
     """Remux the segments (and the source's audio/subtitle streams) into the final output file(s).
 
     Args:
@@ -71,6 +104,8 @@ def join_segments(segments: Sequence[Path], source: str | None, outputs: Sequenc
         rate: the nominal frame rate written into the video track (None: variable / unknown).
         sar: the pictures' sample aspect ratio (None: square).
         partial: tag the output as converted from a source that lost frames (:data:`STATUS_TAG`).
+        subtitles: the source subtitle streams to leave out and the (3D) tracks to add in their place
+            (:func:`mono2stereo_conv.subtitles.tracks.join_plan`); None: every stream copied.
 
     Returns:
         Warnings for the user (a stream that had to be transcoded or could not be carried).
@@ -79,25 +114,27 @@ def join_segments(segments: Sequence[Path], source: str | None, outputs: Sequenc
         raise OutputError("no video was encoded (zero frames)")
     tmp_paths = [partial_path(p) for p in outputs]
     container = container_format(outputs[0])
+    subtitles = subtitles or JoinSubtitles()
     stereo = _stereo_tag(segments[0]) if stereo_metadata else None
     options = {**muxer_options(container, partial), **matroska_display_options(container, sar, stereo)}
     try:
         with ExitStack() as stack:
             outs = [stack.enter_context(av.open(str(tmp), "w", format=container, options=options))
                     for tmp in tmp_paths]
-            streams = _StreamMap()
+            streams = _StreamMap(warnings=list(subtitles.warnings))
             geometry = _map_video(segments[0], outs, container, stereo, rate, sar, streams)
             src = stack.enter_context(open_container(source)) if source else None
             if src is not None:
                 streams.offset = timeline_start(src)
-                _map_source(src, outs[0], outputs[0], streams)
+                _map_source(src, outs[0], outputs[0], streams, subtitles)
                 _copy_container_metadata(src, outs, streams.offset)
+            added = _add_tracks(outs[0], subtitles)
             for out in outs:
                 if partial:
                     out.metadata[STATUS_TAG] = "partial"
             packets = heapq.merge(stack.enter_context(closing(_video_packets(segments, streams.offset))),
                                   stack.enter_context(closing(_source_packets(src, streams))),
-                                  key=lambda item: _packet_time(item[1]))
+                                  ((None, pkt) for pkt in added), key=lambda item: _packet_time(item[1]))
             _mux_all(packets, outs, streams)
         if matroska_display_options(container, sar, stereo) and not set_matroska_display_size(
                 tmp_paths[0], *geometry, sar, stereo):
@@ -160,14 +197,16 @@ def _encoder_time_base(segment: Path) -> Fraction | None:
         return None
 
 
-def _map_source(src, main, main_path: Path, streams: _StreamMap) -> None:
-    """Audio, subtitles, cover art and attachments of the source go into the first (or only) output."""
+def _map_source(src, main, main_path: Path, streams: _StreamMap, subtitles: JoinSubtitles) -> None:
+    """Audio, subtitles (but those ``subtitles`` leaves out), cover art and attachments of the source go into the
+    first (or only) output."""
     container = container_format(main_path)
     pictures = [s for s in src.streams.video if s.disposition & _ATTACHED_PIC]
     if container == "matroska":  # Matroska stores cover art as an attachment, not as a track
         _attach_pictures(src, main, pictures)
         pictures = []
-    for ins in list(src.streams.audio) + list(src.streams.subtitles) + pictures:
+    kept_subtitles = [] if subtitles.drop_all else [s for s in src.streams.subtitles if s.index not in subtitles.drop]
+    for ins in list(src.streams.audio) + kept_subtitles + pictures:
         name = getattr(ins.codec_context, "name", None)  # None: no decoder in this build (packets still copy)
         if name is None or name in main.supported_codecs or ins in pictures:
             try:
@@ -193,6 +232,19 @@ def _map_source(src, main, main_path: Path, streams: _StreamMap) -> None:
         streams.warnings.append(f"audio stream #{ins.index} ({name}) cannot be stored in {main_path.suffix}: "
                                 f"transcoded to {codec} (use .mkv to copy it unchanged)")
     _copy_attachments(src, main, main_path, streams)
+
+
+def _add_tracks(main, subtitles: JoinSubtitles) -> list[av.Packet]:
+    """The added subtitle tracks' streams (tags, dispositions) and their packets, in time order."""
+    packets = []
+    for track in subtitles.tracks:
+        with av.open(io.BytesIO(track.header), format="ass") as header:  # the header becomes the extradata
+            out = main.add_stream_from_template(header.streams.subtitles[0], opaque=True)
+        out.metadata.update(track.metadata)
+        out.disposition = sum((getattr(av.stream.Disposition, d) for d in track.dispositions),
+                              av.stream.Disposition(0))
+        packets += track.av_packets(out)
+    return sorted(packets, key=_packet_time)
 
 
 def _attach_pictures(src, main, pictures: list) -> None:
@@ -321,7 +373,9 @@ def _cut_by_edit_list(pkt: av.Packet) -> bool:
 def _mux_all(packets: Iterator[tuple[int, av.Packet]], outs: list, streams: _StreamMap) -> None:
     last_dts: dict[int, int] = {}
     for tag, pkt in packets:
-        if tag >= 0:
+        if tag is None:  # an added track's packet: its stream is set
+            outs[0].mux(pkt)
+        elif tag >= 0:
             target, out_stream = streams.video[tag]
             pkt.stream = out_stream
             _continue_dts(pkt, last_dts, tag)

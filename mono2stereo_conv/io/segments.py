@@ -83,6 +83,11 @@ def timestamps_path(segment: Path) -> Path:
     return Path(segment).with_suffix(".ts.json")
 
 
+def records_path(segment: Path) -> Path:
+    """Per-frame records kept with ``segment`` ({display index: record}; the subtitle probe's), when any."""
+    return Path(segment).with_suffix(".subs.json")
+
+
 def even_size(width: int, height: int, pix_fmt: str) -> tuple[int, int]:
     """4:2:0 needs even sizes: odd sizes are padded by one replicated row/column (never cropped)."""
     if "420" in pix_fmt or "422" in pix_fmt:
@@ -122,6 +127,7 @@ class SegmentEncoder:
         self.tmp = self.path.with_name(self.path.name + ".tmp")
         self.settings = settings
         self.frames = 0
+        self.records: dict[str, dict] = {}  # display index -> the frame's record (see records_path)
         self._timestamps: list[tuple[int, int | None, int | None, int | None]] = []
         self._duration = round(1 / (settings.rate * settings.time_base)) if settings.rate else None
         self._last_dts: dict[int, int] = {}
@@ -191,6 +197,10 @@ class SegmentEncoder:
         ts_tmp = timestamps_path(self.path).with_name(timestamps_path(self.path).name + ".tmp")
         ts_tmp.write_text(json.dumps({"time_base": str(self.settings.time_base), "packets": self._timestamps}))
         replace_durably(ts_tmp, timestamps_path(self.path))
+        if self.records:
+            rec_tmp = records_path(self.path).with_name(records_path(self.path).name + ".tmp")
+            rec_tmp.write_text(json.dumps(self.records, sort_keys=True), encoding="utf-8")
+            replace_durably(rec_tmp, records_path(self.path))
         replace_durably(self.tmp, self.path)
 
     def abort(self) -> None:
@@ -232,11 +242,15 @@ class SegmentWriter:
         self._first: tuple[int, int | None] = (0, None)
         self._last_pts: int | None = None
 
-    def write(self, images: Sequence[np.ndarray], index: int, pts: int | None, state: dict) -> None:
+    def write(self, images: Sequence[np.ndarray], index: int, pts: int | None, state: dict,
+              record: dict | None = None) -> None:
+        """Encode one frame's picture(s); ``record``: a JSON-able record of the frame kept with the segment."""
         if self._encoder is None:
             self._encoder = SegmentEncoder(self.folder / f"seg_{self._number:05d}.mkv", self.settings)
             self._first = (index, pts)
         self._encoder.encode(images, pts)
+        if record is not None:
+            self._encoder.records[str(index)] = record
         self._last_pts = pts
         if self._encoder.frames >= self.frames_per_segment:
             self._finish(state)
