@@ -22,10 +22,11 @@ import pytest
 ray = pytest.importorskip("ray")
 
 import cluster_hooks  # noqa: E402
-from media import decoded_frames, packet_payloads, video_pts  # noqa: E402
+from media import decoded_frames, make_depth_video, packet_payloads, video_pts  # noqa: E402
 from shot_media import lossless_config, shots_clip  # noqa: E402
 
 from mono2stereo_conv.cluster import convert_on_cluster  # noqa: E402
+from mono2stereo_conv.config import merge  # noqa: E402
 from mono2stereo_conv.engine import convert_file  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -191,3 +192,28 @@ def test_driver_killed_then_resume_reuses_finished_units(cluster, tmp_path, pict
     resumed = dict(cluster_hooks.collect(pictures))
     assert len(resumed) == 48 - 8 * reused and resumed.items() <= single.items()
     assert_same_output(tmp_path / "single" / "film.mkv", out)
+
+
+def test_3d_subtitles_on_the_cluster_equal_the_single_process_track(cluster, tmp_path, pictures, monkeypatch):
+    """Each unit records the disparity under the subtitles for its own frames; the join places every event from
+    all of them: the track equals the single-process one (events that span units included)."""
+    plain, _ = shots_clip(tmp_path / "film", 40, (9, 22))
+    near_bottom = np.full((48, 64), 40, np.uint8)
+    near_bottom[24:] = 230
+    depth = tmp_path / "depth.mkv"
+    make_depth_video(depth, [np.roll(near_bottom, i % 7, axis=1) for i in range(40)])
+    script = tmp_path / "s.srt"
+    script.write_text("".join(f"{k + 1}\n00:00:00,{k * 300:03d} --> 00:00:00,{k * 300 + 280:03d}\nLine {k}\n\n"
+                              for k in range(3)) + "4\n00:00:00,900 --> 00:00:01,600\nAcross units\n\n")
+    src = tmp_path / "film.mkv"
+    subprocess.run(["ffmpeg", "-v", "error", "-i", str(plain), "-i", str(script), "-map", "0", "-map", "1", "-c",
+                    "copy", str(src)], check=True)
+    cfg = merge(lossless_config(depth), {"stereo": {"parallax_front_pct": 5.0}})  # 3.2 px: whole-pixel shifts
+    single_run(src, tmp_path / "single" / "film.mkv", cfg, pictures, monkeypatch)
+    out = tmp_path / "multi" / "film.mkv"
+    reports = convert_on_cluster(cfg, [(src, out)], "local:2", unit_frames=10, progress=False)
+    assert reports[0].status == "ok", reports[0].message
+    subs = packet_payloads(out, "subtitle")
+    assert len(subs) == 8 and subs == packet_payloads(tmp_path / "single" / "film.mkv", "subtitle")
+    left, right = (p.split(b",")[4:6] for p in subs[:2])
+    assert left[0] != right[0], "the two eyes' copies should be apart (the subtitles are over near content)"
