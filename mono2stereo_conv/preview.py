@@ -6,9 +6,10 @@ The frame at ``at`` seconds goes through the same :class:`~mono2stereo_conv.conv
 conversion shows for that frame except for the EMA's memory of the frames before it (the EMA starts at ``at``,
 as at the start of a shot). An image is previewed on its own (a one-frame window).
 
-The PNG holds: the red-cyan anaglyph (Dubois), the side-by-side pair, the disparity map in % of the width with a
-colour scale (red = in front of the screen, blue = behind), and the parallax histogram against the comfort
-limits. matplotlib (Agg) is imported only here.
+The PNG holds: the red-cyan anaglyph (Dubois), the side-by-side pair (with the subtitle shown at that time: its
+estimated box and text in each eye, at its depth), the disparity map in % of the width with a colour scale (red =
+in front of the screen, blue = behind), and the parallax histogram against the comfort limits. matplotlib (Agg)
+is imported only here.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ class PreviewFrame:
     time: float | None
     front_px: float
     behind_px: float
+    subtitles: tuple = ()  # (plain text, box in the left eye, disparity px) of the subtitles shown at ``time``
 
 
 def _frames_at(reader, at: float, window: int) -> tuple[list[Frame], int]:
@@ -67,8 +69,38 @@ def render_frame(src: str | Path, config: ConvertConfig, at: float = 0.0, *, con
         reader.close()
     width = out.left.shape[1]
     stereo = config.stereo
+    subtitles = ()
+    if not isinstance(reader, ImageReader) and config.subtitles.mode != "none":
+        from .io.reader import open_container
+        from .io.source_meta import timeline_start
+        from .subtitles.tracks import shown_at
+
+        with open_container(str(src)) as c:
+            offset = float(timeline_start(c))
+        subtitles = tuple(shown_at(str(src), (frames[0].time or 0.0) - offset, out.disparity, config))
     return PreviewFrame(out.left, out.right, out.disparity, frames[0].time, stereo.parallax_front_pct / 100 * width,
-                        stereo.parallax_behind_pct / 100 * width)
+                        stereo.parallax_behind_pct / 100 * width, subtitles)
+
+
+def _draw_subtitles(pair_ax, map_ax, frame: PreviewFrame) -> None:
+    """The subtitles shown: their estimated box and plain text in each eye of the pair (the right copy shifted by
+    -d, as ``--subtitles 3d`` places it), and the box with its depth on the disparity map. Text is drawn by
+    matplotlib, not by a subtitle renderer: it shows place and depth, not the styled look."""
+    from matplotlib import patheffects
+    from matplotlib.patches import Rectangle
+
+    width = frame.disparity.shape[1]
+    outline = [patheffects.withStroke(linewidth=3, foreground="black")]
+    for text, box, d in frame.subtitles:
+        size = max(6.0, (box.y1 - box.y0) / max(1, text.count("\n") + 1) * 0.5)
+        for x0 in (box.x0, width + box.x0 - d):
+            pair_ax.add_patch(Rectangle((x0, box.y0), box.x1 - box.x0, box.y1 - box.y0, fill=False, ec="yellow",
+                                        lw=0.8, ls="--"))
+            pair_ax.text(x0 + (box.x1 - box.x0) / 2, (box.y0 + box.y1) / 2, text, color="white", ha="center",
+                         va="center", fontsize=size, path_effects=outline)
+        map_ax.add_patch(Rectangle((box.x0, box.y0), box.x1 - box.x0, box.y1 - box.y0, fill=False, ec="k", lw=1))
+        map_ax.text(box.x0, box.y0, f"subtitle {d / width * 100:+.2f} %", fontsize=8, va="bottom",
+                    path_effects=[patheffects.withStroke(linewidth=2, foreground="white")])
 
 
 def save_png(frame: PreviewFrame, path: str | Path, title: str = "") -> Path:
@@ -92,6 +124,7 @@ def save_png(frame: PreviewFrame, path: str | Path, title: str = "") -> Path:
     shown = axes[1, 0].imshow(percent, cmap="RdBu_r", vmin=-scale, vmax=scale)
     axes[1, 0].set_title("parallax, % of width (+ in front of the screen, - behind)")
     fig.colorbar(shown, ax=axes[1, 0], shrink=0.8, label="% of the frame width")
+    _draw_subtitles(axes[0, 1], axes[1, 0], frame)
     for ax in (axes[0, 0], axes[0, 1], axes[1, 0]):
         ax.set_axis_off()
     hist = axes[1, 1]

@@ -314,3 +314,21 @@ def test_resume_after_kill_gives_the_identical_subtitle_track(corpus, tmp_path):
     x = 40 + 5 * 44
     nearest = shift(plain_l[130:165, x + 5: x + 35], plain_r[130:165, x + 5: x + 35])
     assert abs(shift(*last) - min(nearest + 0.002 * W, 0.01 * W)) <= 1
+
+
+def test_preview_draws_the_subtitle_shown_at_that_time(corpus, tmp_path):
+    from mono2stereo_conv.config import build_config
+    from mono2stereo_conv.preview import render_frame
+
+    cfg = build_config(overrides={"depth": {"source": "file", "path": str(corpus / "depth.mkv")}, "device": "cpu"})
+    frame = render_frame(corpus / "film.mkv", cfg, 0.3)
+    [(text, box, d)] = frame.subtitles  # the forced track (French), its second event
+    assert text == "Deux\nlignes" and box.y1 > 150 and d > 0  # over the mid-near rectangle: in front
+    pngs = []
+    for mode in ("3d", "none"):
+        png = tmp_path / f"{mode}.png"
+        r = CliRunner().invoke(main, ["preview", str(corpus / "film.mkv"), "--at", "0.3", "--depth",
+                                      str(corpus / "depth.mkv"), "--device", "cpu", "--subtitles", mode, "-o", str(png)])
+        assert r.exit_code == 0, r.output
+        pngs.append(cv2.imread(str(png)))
+    assert pngs[0].shape == pngs[1].shape and (pngs[0] != pngs[1]).any()

@@ -159,16 +159,19 @@ def event_depths(doc: pysubs2.SSAFile, track: int, seen: dict[str, float], width
 
     ``seen``: the largest disparity recorded under each event over every frame it is shown (events no frame
     showed get the screen, 0)."""
+    depths = [depth_over(seen.get(event_key(track, k)), width, mode=mode, margin_pct=margin_pct, front_pct=front_pct)
+              for k in range(len(doc.events))]
+    return bounded_steps(doc.events, depths, step_pct / 100 * width) if mode == "auto" else depths
+
+
+def depth_over(under: float | None, width: int, *, mode: str | float, margin_pct: float, front_pct: float) -> float:
+    """One event's disparity from the largest disparity under it (None: never shown), before the step bound."""
     front = front_pct / 100 * width
     if mode == "screen":
-        return [0.0] * len(doc.events)
+        return 0.0
     if mode != "auto":
-        return [min(float(mode) / 100 * width, front)] * len(doc.events)
-    depths = []
-    for k, _ in enumerate(doc.events):
-        under = seen.get(event_key(track, k))
-        depths.append(0.0 if under is None else min(max(0.0, under + margin_pct / 100 * width), front))
-    return bounded_steps(doc.events, depths, step_pct / 100 * width)
+        return min(float(mode) / 100 * width, front)
+    return 0.0 if under is None else min(max(0.0, under + margin_pct / 100 * width), front)
 
 
 def bounded_steps(events: list[pysubs2.SSAEvent], depths: list[float], step: float) -> list[float]:

@@ -20,7 +20,7 @@ import pysubs2
 from ..config import ConvertConfig
 from ..io.join import JoinSubtitles, OutputTrack
 from ..io.segments import records_path
-from .placement import SubtitleProbe, event_depths
+from .placement import Box, SubtitleProbe, depth_over, event_box, event_depths
 from .sources import SubtitleSources, SubtitleTrack, read_sources
 from .stereo import eye_frames, stereo_document
 
@@ -75,6 +75,24 @@ def join_plan(source: str | None, segments: Sequence[Path], cfg: ConvertConfig, 
         if track.stream_index is not None:
             plan.drop.add(track.stream_index)
     return plan
+
+
+def shown_at(source: str, t: float, disparity, cfg: ConvertConfig) -> list[tuple[str, Box, float]]:
+    """(plain text, box, disparity) of the events shown at ``t`` s (output timeline) in the track a player picks
+    first (forced, else default, else the first), placed from this one frame's ``disparity`` (``m2s preview``)."""
+    found = read_sources(source)
+    if not found.tracks:
+        return []
+    track = min(found.tracks, key=lambda tr: ("forced" not in tr.dispositions, "default" not in tr.dispositions))
+    eye = (int(disparity.shape[1]), int(disparity.shape[0]))
+    s, ms = cfg.subtitles, t * 1000
+    out = []
+    for event in (e for e in track.doc.events if not e.is_comment and e.start <= ms < e.end):
+        box = event_box(track.doc, event, eye)
+        under = float(disparity[box.y0:box.y1, box.x0:box.x1].max()) if box.x1 > box.x0 and box.y1 > box.y0 else None
+        d = depth_over(under, eye[0], mode=s.depth, margin_pct=s.margin_pct, front_pct=cfg.stereo.parallax_front_pct)
+        out.append((event.plaintext, box, d))
+    return out
 
 
 def read_records(segments: Sequence[Path]) -> dict[str, float]:
