@@ -6,7 +6,7 @@ import av
 import numpy as np
 import pytest
 
-from mono2stereo_conv.config import build_config
+from mono2stereo_conv.config import build_config, merge
 from mono2stereo_conv.engine import convert_file
 from mono2stereo_conv.errors import ConfigError
 
@@ -72,12 +72,13 @@ def test_vfr_timestamps_preserved(tmp_path):
 
 
 def test_subtitles_copied_to_mkv_and_reported_for_mp4(tmp_path):
+    """--subtitles copy (the 3D tracks of the default are tested in test_subtitles.py)."""
     src = tmp_path / "subs.mkv"
     make_video(src, n_frames=10, width=W, height=H, audio=True, subtitles=True)
     depth = tmp_path / "d.mkv"
     make_depth_video(depth, depth_ramp(W, H, 10))
     dst = tmp_path / "out.mkv"
-    rep = convert_file(src, dst, _cfg(depth), progress=False)
+    rep = convert_file(src, dst, merge(_cfg(depth), {"subtitles": {"mode": "copy"}}), progress=False)
     assert rep.status == "ok", rep.message
     assert packet_payloads(dst, "subtitle") == packet_payloads(src, "subtitle") == [b"Hello", b"World"]
     dst4 = tmp_path / "out.mp4"

@@ -332,3 +332,23 @@ def test_preview_draws_the_subtitle_shown_at_that_time(corpus, tmp_path):
         assert r.exit_code == 0, r.output
         pngs.append(cv2.imread(str(png)))
     assert pngs[0].shape == pngs[1].shape and (pngs[0] != pngs[1]).any()
+
+
+def test_events_close_in_time_change_depth_by_a_bounded_step():
+    from mono2stereo_conv.subtitles.placement import bounded_steps
+
+    events = [pysubs2.SSAEvent(start=s, end=e) for s, e in ((0, 900), (1200, 2000), (2500, 3000), (9000, 9500))]
+    # 0.3 s gaps between the first three: the far ones are raised to within the step of the near one; the
+    # fourth, 6 s later, keeps its own depth; nothing is lowered
+    assert bounded_steps(events, [1.0, 9.0, 2.0, 0.0], 2.0) == [7.0, 9.0, 7.0, 0.0]
+
+
+def test_a_broken_sidecar_is_skipped_with_a_warning(tmp_path):
+    from mono2stereo_conv.subtitles.sources import read_sources
+
+    ffmpeg("-f", "lavfi", "-i", "color=black:size=64x48:duration=0.2", "-c:v", "libx264", str(tmp_path / "m.mkv"))
+    (tmp_path / "m.en.srt").write_bytes(b"\x00\xff garbage, not a subtitle file \x00")
+    (tmp_path / "m.fr.srt").write_text(SRT)
+    found = read_sources(tmp_path / "m.mkv")
+    assert [t.language for t in found.tracks] == ["fre"]
+    assert len(found.warnings) == 1 and "m.en.srt" in found.warnings[0]

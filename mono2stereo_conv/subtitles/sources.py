@@ -66,8 +66,10 @@ def read_sources(path: str | Path, *, sidecars: bool = True) -> SubtitleSources:
         found.offset = float(offset)
         text = [s for s in c.streams.subtitles if s.codec_context.name in TEXT_CODECS]
         found.bitmaps = [s.index for s in c.streams.subtitles if s not in text]
-        docs = _decode_streams(c, text, offset)
-        for s in text:
+        docs, failed = _decode_streams(c, text, offset)
+        for index, why in failed.items():
+            found.warnings.append(f"subtitle stream #{index} cannot be decoded ({why}): copied as it is")
+        for s in (s for s in text if s.index in docs):
             doc = docs[s.index]
             found.tracks.append(SubtitleTrack(doc, f"stream:{s.index}", _language(s.metadata.get("language", "")),
                                               s.metadata.get("title", ""), _dispositions(s.disposition), s.index))
@@ -100,7 +102,10 @@ def read_sidecar(side: Path, video_stem: str) -> SubtitleTrack:
             title.append(tag)
     with open_container(str(side)) as c:
         stream = c.streams.subtitles[0]
-        doc = _decode_streams(c, [stream], Fraction(0))[stream.index]
+        docs, failed = _decode_streams(c, [stream], Fraction(0))
+        if failed:
+            raise ValueError(failed[stream.index])
+        doc = docs[stream.index]
     return SubtitleTrack(doc, str(side), language, ".".join(title), tuple(dict.fromkeys(dispositions)))
 
 
@@ -124,18 +129,24 @@ def _dispositions(disposition) -> tuple[str, ...]:
     return tuple(n for n in names if disposition & getattr(av.stream.Disposition, n))
 
 
-def _decode_streams(c, streams: list, offset: Fraction) -> dict[int, pysubs2.SSAFile]:
+def _decode_streams(c, streams: list, offset: Fraction) -> tuple[dict[int, pysubs2.SSAFile], dict[int, str]]:
     """Decode text streams (one pass over the file) into documents: FFmpeg's header, and each packet's dialogue
-    lines at its time."""
+    lines at its time. Returns the documents and, for the streams that do not decode, why."""
     lines: dict[int, list[str]] = {s.index: [] for s in streams}
     times: dict[int, list[tuple[int, int]]] = {s.index: [] for s in streams}
+    failed: dict[int, str] = {}
     if streams:
         for packet in c.demux(streams):
-            if not packet.size or packet.pts is None:
+            if not packet.size or packet.pts is None or packet.stream.index in failed:
                 continue
             start = packet.pts * packet.time_base - offset
             end = start + (packet.duration or 0) * packet.time_base
-            for sub in packet.decode():
+            try:
+                subs = packet.decode()
+            except (av.error.FFmpegError, UnicodeDecodeError) as exc:
+                failed[packet.stream.index] = str(exc)
+                continue
+            for sub in subs:
                 for rect in getattr(sub, "rects", [sub]):
                     ass = getattr(rect, "ass", b"")
                     if ass:
@@ -143,7 +154,13 @@ def _decode_streams(c, streams: list, offset: Fraction) -> dict[int, pysubs2.SSA
                         _, layer, rest = ass.decode("utf-8", "replace").split(",", 2)
                         lines[packet.stream.index].append(f"Dialogue: {layer},0:00:00.00,0:00:00.00,{rest}")
                         times[packet.stream.index].append((round(start * 1000), round(end * 1000)))
-    return {s.index: _document(s, lines[s.index], times[s.index]) for s in streams}
+    docs = {}
+    for s in (s for s in streams if s.index not in failed):
+        try:
+            docs[s.index] = _document(s, lines[s.index], times[s.index])
+        except ValueError as exc:
+            failed[s.index] = str(exc)
+    return docs, failed
 
 
 def _document(stream, lines: list[str], times: list[tuple[int, int]]) -> pysubs2.SSAFile:
