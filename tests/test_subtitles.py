@@ -328,7 +328,8 @@ def test_preview_draws_the_subtitle_shown_at_that_time(corpus, tmp_path):
     for mode in ("3d", "none"):
         png = tmp_path / f"{mode}.png"
         r = CliRunner().invoke(main, ["preview", str(corpus / "film.mkv"), "--at", "0.3", "--depth",
-                                      str(corpus / "depth.mkv"), "--device", "cpu", "--subtitles", mode, "-o", str(png)])
+                                      str(corpus / "depth.mkv"), "--device", "cpu", "--subtitles", mode,
+                                      "-o", str(png)])
         assert r.exit_code == 0, r.output
         pngs.append(cv2.imread(str(png)))
     assert pngs[0].shape == pngs[1].shape and (pngs[0] != pngs[1]).any()

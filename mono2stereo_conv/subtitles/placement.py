@@ -24,7 +24,7 @@ import pysubs2
 NEAR_S = 1.0  # events closer than this (s) change depth by at most the step
 EM_PER_CHAR = 0.65  # estimated advance per character, in font sizes
 LINE_HEIGHT = 1.25  # line height, in font sizes
-_BLOCK = re.compile(r"\{[^}]*\}")
+BLOCK = re.compile(r"\{[^}]*\}")  # an override block
 _POS = re.compile(r"\\pos\(\s*([-\d.]+)\s*,\s*([-\d.]+)\s*\)")
 _MOVE = re.compile(r"\\move\(\s*([-\d.]+)\s*,\s*([-\d.]+)\s*,\s*([-\d.]+)\s*,\s*([-\d.]+)")
 _AN = re.compile(r"\\an([1-9])")
@@ -55,7 +55,7 @@ def play_res(doc: pysubs2.SSAFile) -> tuple[float, float]:
 
 def overrides(text: str) -> str:
     """The override tags of an event's text (every ``{...}`` block, joined)."""
-    return "".join(_BLOCK.findall(text))
+    return "".join(BLOCK.findall(text))
 
 
 def alignment(event: pysubs2.SSAEvent, style: pysubs2.SSAStyle) -> int:
@@ -87,7 +87,7 @@ def event_box(doc: pysubs2.SSAFile, event: pysubs2.SSAEvent, eye: tuple[int, int
     size = float(fs_tags[0]) if fs_tags else float(style.fontsize)
     left, right, vert = margins(event, style)
     room = max(1.0, px - left - right)
-    lines = [line for line in _BLOCK.sub("", event.text).replace("\\n", "\\N").split("\\N")]
+    lines = [line for line in BLOCK.sub("", event.text).replace("\\n", "\\N").split("\\N")]
     advance = EM_PER_CHAR * size * float(style.scalex) / 100
     rows = sum(max(1, -(-len(line) * advance // room)) for line in lines)
     pad = 2 * (float(style.outline) + float(style.shadow))

@@ -64,7 +64,8 @@ def read_sources(path: str | Path, *, sidecars: bool = True) -> SubtitleSources:
     with open_container(str(path)) as c:
         offset = timeline_start(c)
         found.offset = float(offset)
-        text = [s for s in c.streams.subtitles if s.codec_context.name in TEXT_CODECS]
+        # codec_context None: a codec this FFmpeg build does not know (the join copies or drops it)
+        text = [s for s in c.streams.subtitles if getattr(s.codec_context, "name", None) in TEXT_CODECS]
         found.bitmaps = [s.index for s in c.streams.subtitles if s not in text]
         docs, failed = _decode_streams(c, text, offset)
         for index, why in failed.items():

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import pysubs2
 
-from .placement import alignment, margins, play_res
+from .placement import BLOCK, alignment, margins, overrides, play_res
 
 _SCALED = re.compile(r"\\(fs|bord|xbord|ybord|shad|xshad|yshad|blur|be)([-\d.]+)")
 _FSC = re.compile(r"\\fsc([xy])([\d.]+)")
@@ -25,7 +25,6 @@ _FSP = re.compile(r"\\fsp([-\d.]+)")
 _POINTS = re.compile(r"\\(pos|org|move)\(([^)]*)\)")
 _RECT_CLIP = re.compile(r"\\(i?clip)\(\s*([-\d.]+)\s*,\s*([-\d.]+)\s*,\s*([-\d.]+)\s*,\s*([-\d.]+)\s*\)")
 _ANY_CLIP = re.compile(r"\\i?clip\([^)]*\)")
-_BLOCK = re.compile(r"\{[^}]*\}")
 
 
 @dataclass(frozen=True)
@@ -104,7 +103,7 @@ def _eye_event(event: pysubs2.SSAEvent, style: pysubs2.SSAStyle, frame: EyeFrame
     e = copy.copy(event)
     x = lambda v: frame.x0 + (float(v) * ax + dx) * frame.sx  # noqa: E731 - script x -> packed x
     y = lambda v: frame.y0 + float(v) * ay * frame.sy  # noqa: E731
-    text = _BLOCK.sub(lambda m: _block(m.group(0), x, y, ay, ax * frame.sx, frame), event.text)
+    text = BLOCK.sub(lambda m: _block(m.group(0), x, y, ay, ax * frame.sx, frame), event.text)
     clip = _clip(event.text, x, y, frame)
     a = alignment(event, style)
     left, right, vert = margins(event, style)
@@ -139,14 +138,14 @@ def _block(block: str, x, y, ay: float, axs: float, frame: EyeFrame) -> str:
     block = _POINTS.sub(points, block)
     block = _SCALED.sub(lambda m: f"\\{m.group(1)}{float(m.group(2)) * ay:.3g}", block)
     block = _FSP.sub(lambda m: f"\\fsp{float(m.group(1)) * axs:.3g}", block)
-    return _FSC.sub(lambda m: f"\\fsc{m.group(1)}{float(m.group(2)) * (frame.sx if m.group(1) == 'x' else frame.sy):.4g}",
-                    block)
+    squeeze = {"x": frame.sx, "y": frame.sy}
+    return _FSC.sub(lambda m: f"\\fsc{m.group(1)}{float(m.group(2)) * squeeze[m.group(1)]:.4g}", block)
 
 
 def _clip(text: str, x, y, frame: EyeFrame) -> str:
     """``\\clip`` to the eye, intersected with the event's own rectangle clip (moved with it)."""
     x0, y0, x1, y1 = frame.rect()
-    m = _RECT_CLIP.search("".join(_BLOCK.findall(text)))
+    m = _RECT_CLIP.search(overrides(text))
     if m and m.group(1) == "clip":
         x0, x1 = max(x0, round(x(m.group(2)))), min(x1, round(x(m.group(4))))
         y0, y1 = max(y0, round(y(m.group(3)))), min(y1, round(y(m.group(5))))
