@@ -246,11 +246,11 @@ def test_default_options_with_progress_bars(corpus, tmp_path, monkeypatch):
     monkeypatch.delenv("TQDM_DISABLE", raising=False)
     out = tmp_path / "default.mkv"
     r = subprocess.run([sys.executable, "-m", "mono2stereo_conv.cli", "convert", str(corpus / "film.mkv"), "-o",
-                        str(out), "--depth", str(corpus / "depth.mkv"), "--layout", "sbs-half"],
+                        str(out), "--depth", str(corpus / "depth.mkv")],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "frame" in r.stderr  # the bar
-    left, right = eyes(text_mask(out, 0.1, PACKED["sbs-half"], 0), "sbs-half")
+    left, right = eyes(text_mask(out, 0.1, PACKED["sbs-full"], 0), "sbs-full")
     source = text_mask(corpus / "film.mkv", 0.1, (W, H), 0)
     assert np.abs(np.subtract(bbox(left > 0.5), bbox(source > 0))).max() <= 2
     assert shift(left, right) > 0.5  # over the mid-near rectangle: in front of the screen
