@@ -19,6 +19,7 @@ from ..config import (
     DEPTH_SOURCES,
     IMAGE_FORMATS,
     LAYOUTS,
+    SUBTITLE_MODES,
     ConvertConfig,
     build_config,
     load_preset,
@@ -42,6 +43,8 @@ CONFIG_KEYS = {
     "deinterlace": ("input", "deinterlace"), "inpaint": ("fill", "method"), "inpaint_steps": ("fill", "steps"),
     "device": (None, "device"), "backend": ("synthesis", "backend"),
     "image_format": ("output", "image_format"), "image_quality": ("output", "image_quality"),
+    # subtitles (mono2stereo_conv.subtitles)
+    "subtitles": ("subtitles", "mode"), "subtitle_depth": ("subtitles", "depth"),
 }
 
 
@@ -85,6 +88,21 @@ class _Convergence(click.ParamType):
 
 
 CONVERGENCE = _Convergence()
+
+
+class _SubtitleDepth(click.ParamType):
+    name = "auto|screen|PCT"
+
+    def convert(self, value, param, ctx):
+        if value in ("auto", "screen") or isinstance(value, float):
+            return value
+        try:
+            return float(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither 'auto', 'screen' nor a percentage of the width", param, ctx)
+
+
+SUBTITLE_DEPTH = _SubtitleDepth()
 
 
 def conversion_options(func):
@@ -142,6 +160,12 @@ _OPTIONS = [
         help="Deinterlace the input: auto (when its frames are flagged interlaced), on, off."),
     _opt("--backend", param="backend", type=click.Choice(BACKENDS),
         help="Warp, fill, packing and colour conversion: numpy (CPU), torch (on --device), auto (torch on CUDA)."),
+    # subtitles
+    _opt("--subtitles", param="subtitles", type=click.Choice(SUBTITLE_MODES),
+        help="3d: each text subtitle drawn in both eyes at a depth (sbs/tb into .mkv); copy: as they are; none: "
+             "dropped; auto: 3d where it applies, else copy."),
+    _opt("--subtitle-depth", param="subtitle_depth", type=SUBTITLE_DEPTH,
+        help="3d subtitles: auto (just in front of what each covers), screen, or a disparity in % of the width."),
 ]
 
 
