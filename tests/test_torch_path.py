@@ -66,7 +66,7 @@ def test_warp_and_fast_fill_equal_numpy(scene, reads, motorcycle):
     kwargs = _reads(reads, image, disparity)
     filled = fast_fill(warped, holes, depth, **kwargs)
     t_filled = fast_fill_batch(*_t(warped, holes, depth), **_t_reads(kwargs))[0].numpy()
-    assert np.abs(t_filled.astype(int) - filled).max() <= 1
+    np.testing.assert_array_equal(t_filled, filled)  # the numpy fill is an exact copy
     assert (t_filled != warped)[holes].any()  # the holes were filled, not left black
     if scene == "synthetic" and reads == "disparity":
         return  # one flat background behind a square: the disparity reads the columns the left view alone gives
@@ -100,7 +100,7 @@ def test_fast_fill_options_equal_numpy(options, reads, motorcycle):
     kwargs = _reads(reads, *motorcycle)
     expected = fast_fill(warped, holes, depth, **kwargs, **options)
     got = fast_fill_batch(*_t(warped, holes, depth), **_t_reads(kwargs), **options)[0].numpy()
-    assert np.abs(got.astype(int) - expected).max() <= 1
+    np.testing.assert_array_equal(got, expected)
 
 
 def test_fast_fill_batch_keeps_frames_apart_and_inpaints_empty_rows():
@@ -119,7 +119,7 @@ def test_fast_fill_batch_keeps_frames_apart_and_inpaints_empty_rows():
         for i in range(3):
             expected = fast_fill(warped[i], holes[i], depth[i], **{k: None if v is None else v[i]
                                                                    for k, v in kwargs.items()})
-            assert np.abs(got[i].astype(int) - expected).max() <= 1
+            np.testing.assert_array_equal(got[i], expected)
         assert got[1, 5].any()
 
 
@@ -132,7 +132,7 @@ def test_torch_fast_filler_equals_synthesize_view(scene, motorcycle):
     warped, t_holes, depth = warp_batch(left, t_disparity)
     got = batch_filler("fast")(left, t_disparity, warped, t_holes, depth, [False])[0].numpy()
     assert holes.mean() > 0.01
-    assert np.abs(got.astype(int) - expected).max() <= 1
+    np.testing.assert_array_equal(got, expected)
 
 
 def test_fast_fill_batch_rejects_bad_input():
@@ -162,6 +162,11 @@ def test_mapping_equals_stereo_mapper(mode, motorcycle):
     got = map_disparity(torch.from_numpy(raw), stats, mapper, plan).numpy()
     assert expected.min() < 0 < expected.max()  # both sides of the convergence plane
     np.testing.assert_array_equal(got, expected)
+    # the one implementation against the module docstring's formula, in float64
+    n = np.maximum(raw.astype(np.float64), 0) / stats.scale
+    shape = n if mode == "prior" else np.clip((n - stats.low) / (stats.high - stats.low), 0, 1)
+    formula = np.clip(plan.gain * (mapper.shape_scale(mode, stats) * shape - plan.s0), -plan.behind_px, plan.front_px)
+    np.testing.assert_allclose(got, formula, rtol=1e-5, atol=1e-4)
 
 
 @pytest.mark.parametrize("layout", [n for n in layout_names() if torch_pack.can_pack(get_layout(n))])

@@ -1,43 +1,18 @@
-"""Fast, background-aware hole filling of a forward-warped view (CPU, numpy + OpenCV).
+"""The ``fast`` hole fill on the CPU (numpy + OpenCV): a COPY, kept for speed, of the reference
+:mod:`mono2stereo_conv.torchpath.fast_fill` (the algorithm is described there).
 
-The holes a forward warp leaves are disocclusions: background that the nearer surface hid in the left view.
-So a hole must take its colour from the FAR side of the row, never from the foreground beside it. The fill is
-built to stay put when the depth changes a little from frame to frame (``benchmarks/bench_steadiness.py``):
-every choice is either stable (which side is farther) or a continuous function of the geometry.
+Why a copy: on the CPU with one thread the torch reference takes 1.5-3x the CPU time of this copy on a 1080p frame
+(``benchmarks/bench_warp.py``; figures in the refactor note), mostly in torch's advanced indexing of small
+tensors; the layered test here reads only the columns within the frame's disparity range before each run where the
+reference runs one ``cummax`` over whole rows (a maximum is exact, so both find the same pixels).
 
-0. Far pixels that the warp let through a 1-3 px crack of a steep near surface (specks on a leaf seen almost
-   edge-on) are filled as holes (:func:`_crack_leaks`).
-1. The holes are cut into horizontal runs; each run's neighbours are the valid pixels just left and right of it,
-   except that a *layered* left neighbour (a pixel whose source column lies left of one already placed before
-   it: a surface a nearer one was carried past, which comes and goes as the depth changes) is looked past to the
-   surface that hides the hole's background (:func:`_occluders`).
-2. The side whose warped disparity is smaller (farther) wins; when both sides lie on the same surface (a crack,
-   not a disocclusion) the two are blended linearly. Between the two the run mixes both colours with a weight
-   that ramps with the sides' disparity difference over ``SURFACE_RAMP_PX`` around ``same_surface_px``, so the
-   colour does not flip when the difference crosses a threshold from one frame to the next.
-3. A far-side run takes ONE colour: the median of the background at ``window`` left-view columns just beyond the
-   silhouette, from ``background_margin`` columns on (which skips the anti-aliased silhouette pixel). The
-   columns are counted in the LEFT view from the silhouette pixel, whose column the warp encodes exactly
-   (source column = right column + warped disparity), and read from the left view itself when it is given
-   (else by linear interpolation between the warped samples of that surface). So the colour does not depend
-   on where the warp's pixel grid happens to cut the background (a copy of the edge pixel does: it moves by up
-   to half a pixel of texture when the depth changes), a row-constant colour does not move when the hole shifts
-   sideways, and a median ignores a thin structure beside the silhouette instead of copying it into the hole.
-   Given the left view's disparity too, a disocclusion behind a nearer left side reads the background the left
-   view shows just past that occluder's silhouette (:func:`_colours_behind`): the surface the hole really hides,
-   even in the frames where a nearer surface on the right covers all of it in the warped view.
-4. ``edge_erosion`` background pixels bordering a disocclusion are given the run's colour too (in the share of
-   the ramp's weight): the silhouette pixel is a mix of foreground and background, and left alone it draws a
-   dark (or light) seam along the fill.
-5. Filled pixels are smoothed vertically over ``vertical_smooth`` rows (hole pixels only, normalised), which
-   breaks the row-to-row streaks of per-row colours.
-6. What no row can fill (a row that is all hole) goes to ``cv2.inpaint`` (Telea) on its bounding box only.
+Proof of equality: ``tests/test_fill_copy.py`` asserts every output pixel equal to the reference (synthetic scenes,
+real pictures, Middlebury motorcycle, uint8 and uint16, every optional input and option set). A change to the fill
+is made in the reference and copied here in the same commit; the test fails until both agree. Shared by both: the
+constants, :func:`check_options` and the last ``cv2.inpaint`` step (:func:`inpaint_remainder`).
 
-Views are uint8 or uint16 RGB (high bit depth: 0..65535); the fill keeps the dtype and rounds to it.
-
-All work is per hole run or per hole pixel (vectorised numpy; the layered test reads only the columns within the
-frame's disparity range before each run), so the cost grows with the hole area, not the frame
-(``benchmarks/bench_warp.py``).
+Views are uint8 or uint16 RGB (high bit depth: 0..65535); the fill keeps the dtype and rounds to it. The cost grows
+with the hole area, not the frame.
 """
 
 from __future__ import annotations
@@ -95,7 +70,7 @@ def _hole_runs(holes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return rows[0::2], cols[0::2], cols[1::2]
 
 
-def _crack_leaks(holes: np.ndarray, depth: np.ndarray, same_surface_px: float) -> np.ndarray:
+def _crack_leaks(holes: np.ndarray, warped_disparity: np.ndarray, same_surface_px: float) -> np.ndarray:
     """(H, W) bool: far pixels the warp let through a crack of a steep near surface, to be filled as holes.
 
     A surface whose disparity steps by more than the warp's join threshold between neighbours (a leaf seen almost
@@ -112,7 +87,7 @@ def _crack_leaks(holes: np.ndarray, depth: np.ndarray, same_surface_px: float) -
     passed = np.zeros((height, width), dtype=bool)
     for k in range(1, LEAK_PX + 1):
         step = np.float32(max(k + LAYERED_PX, JOIN_PX))
-        passed[:, k:] |= (depth[:, :-k] - depth[:, k:] > step) & valid[:, :-k]
+        passed[:, k:] |= (warped_disparity[:, :-k] - warped_disparity[:, k:] > step) & valid[:, :-k]
     passed &= valid
     ys, xs = np.nonzero(passed)
     leaks = np.zeros((height, width), dtype=bool)
@@ -126,59 +101,59 @@ def _crack_leaks(holes: np.ndarray, depth: np.ndarray, same_surface_px: float) -
         solid = (cols >= 0) & (cols < width) & valid[ys[:, None], safe] & ~passed[ys[:, None], safe]
         sides.append((solid.any(axis=1), safe[np.arange(len(xs)), np.argmax(solid, axis=1)]))
     (has_left, left), (has_right, right) = sides
-    d_left, d_right = depth[ys, left], depth[ys, right]
+    d_left, d_right = warped_disparity[ys, left], warped_disparity[ys, right]
     leak = (has_left & has_right & (right - left - 1 <= LEAK_PX)
             & (np.abs(d_left - d_right) <= same_surface_px + SURFACE_RAMP_PX / 2)
-            & (depth[ys, xs] < np.minimum(d_left, d_right) - np.float32(JOIN_PX)))
+            & (warped_disparity[ys, xs] < np.minimum(d_left, d_right) - np.float32(JOIN_PX)))
     leaks[ys[leak], xs[leak]] = True
     return leaks
 
 
-def _layered(holes: np.ndarray, depth: np.ndarray) -> np.ndarray:
+def _layered(holes: np.ndarray, warped_disparity: np.ndarray) -> np.ndarray:
     """(R, W) bool for the rows given: valid warped pixels whose left-view source column (column + warped
     disparity) lies more than ``LAYERED_PX`` left of the largest source column already placed to their left in
     the row. Such a pixel came from behind a surface that the warp carried past it, e.g. far background that a wide
     slanted leaf jumped over; it shows only because the z-buffer knows nothing of what hides it."""
     width = holes.shape[1]
-    source = depth + np.arange(width, dtype=np.float32)[None, :]
+    source = warped_disparity + np.arange(width, dtype=np.float32)[None, :]
     source[holes] = -np.inf
     before = np.full_like(source, -np.inf)
     before[:, 1:] = np.maximum.accumulate(source, axis=1)[:, :-1]
     return ~holes & (source < before - np.float32(LAYERED_PX))
 
 
-def _layered_at(holes: np.ndarray, depth: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def _layered_at(holes: np.ndarray, warped_disparity: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """:func:`_layered` at the pixels (rows, cols) only. A pixel x' can lie right of x in the left view only when
     x - x' < d' - d, so the columns within the frame's disparity range before each pixel are all that is read."""
     width = holes.shape[1]
-    reach = min(int(np.ceil(float(depth.max()) - float(depth.min()))) + 1, width)
+    reach = min(int(np.ceil(float(warped_disparity.max()) - float(warped_disparity.min()))) + 1, width)
     before = cols[:, None] - np.arange(1, reach + 1)[None, :]
     safe = np.clip(before, 0, width - 1)
     y = rows[:, None]
-    source = np.where(holes[y, safe] | (before < 0), -np.inf, safe.astype(np.float32) + depth[y, safe])
-    own = cols.astype(np.float32) + depth[rows, cols]
+    source = np.where(holes[y, safe] | (before < 0), -np.inf, safe.astype(np.float32) + warped_disparity[y, safe])
+    own = cols.astype(np.float32) + warped_disparity[rows, cols]
     return ~holes[rows, cols] & (own < source.max(axis=1, initial=-np.inf) - np.float32(LAYERED_PX))
 
 
-def _occluders(holes: np.ndarray, depth: np.ndarray, rows: np.ndarray, left: np.ndarray, depth_right: np.ndarray,
-               candidate: np.ndarray) -> np.ndarray:
+def _occluders(holes: np.ndarray, warped_disparity: np.ndarray, rows: np.ndarray, left: np.ndarray,
+               right_disparity: np.ndarray, candidate: np.ndarray) -> np.ndarray:
     """Per run, the column of the surface that hides its background: the left neighbour or, for a ``candidate``
     (two-sided) run whose left neighbour is layered, the nearest non-layered valid pixel left of it when that one
     is nearer than the run's right side."""
     occluder = left.copy()
     check = np.flatnonzero(candidate)
-    need = check[_layered_at(holes, depth, rows[check], left[check])]
+    need = check[_layered_at(holes, warped_disparity, rows[check], left[check])]
     if len(need):  # few runs: the layered pixels of their rows only
         unique_rows, row_of = np.unique(rows[need], return_inverse=True)
-        solid = ~holes[unique_rows] & ~_layered(holes[unique_rows], depth[unique_rows])
+        solid = ~holes[unique_rows] & ~_layered(holes[unique_rows], warped_disparity[unique_rows])
         cols = np.arange(holes.shape[1])[None, :]
         solid_left = np.maximum.accumulate(np.where(solid, cols, -1), axis=1)[row_of, left[need]]
-        past = (solid_left >= 0) & (depth[rows[need], np.maximum(solid_left, 0)] > depth_right[need])
+        past = (solid_left >= 0) & (warped_disparity[rows[need], np.maximum(solid_left, 0)] > right_disparity[need])
         occluder[need[past]] = solid_left[past]
     return occluder
 
 
-def _classify_runs(holes: np.ndarray, depth: np.ndarray, same_surface_px: float) -> dict[str, np.ndarray]:
+def _classify_runs(holes: np.ndarray, warped_disparity: np.ndarray, same_surface_px: float) -> dict[str, np.ndarray]:
     """Per hole run: row, start, end (exclusive), the far side's edge column and direction (-1 / +1 away from the
     hole; column -1 when neither side qualifies), ``far_weight`` in [0, 1]: how much of the far-side colour the run
     takes instead of the blend of both sides (``both``: the run has a valid pixel on either side), and
@@ -199,20 +174,20 @@ def _classify_runs(holes: np.ndarray, depth: np.ndarray, same_surface_px: float)
     left_col, right_col = start - 1, end
     have_left, have_right = left_col >= 0, right_col < width
     left_safe, right_safe = np.clip(left_col, 0, width - 1), np.clip(right_col, 0, width - 1)
-    depth_left, depth_right = depth[rows, left_safe], depth[rows, right_safe]
+    left_disparity, right_disparity = warped_disparity[rows, left_safe], warped_disparity[rows, right_safe]
     both = have_left & have_right
-    occluder = _occluders(holes, depth, rows, left_safe, depth_right, both)
-    depth_left = depth[rows, occluder]
-    ramp = np.clip((np.abs(depth_left - depth_right) - same_surface_px) / SURFACE_RAMP_PX + 0.5, 0.0, 1.0)
+    occluder = _occluders(holes, warped_disparity, rows, left_safe, right_disparity, both)
+    left_disparity = warped_disparity[rows, occluder]
+    ramp = np.clip((np.abs(left_disparity - right_disparity) - same_surface_px) / SURFACE_RAMP_PX + 0.5, 0.0, 1.0)
     far_weight = np.where(both, ramp, np.where(have_left | have_right, 1.0, 0.0)).astype(np.float32)
-    take_left = (have_left & ~have_right) | (both & (depth_left < depth_right))
-    take_right = (have_right & ~have_left) | (both & (depth_right <= depth_left))
+    take_left = (have_left & ~have_right) | (both & (left_disparity < right_disparity))
+    take_right = (have_right & ~have_left) | (both & (right_disparity <= left_disparity))
     return {"rows": rows, "start": start, "end": end, "left": left_safe, "right": right_safe, "both": both,
             "far_col": np.where(take_left, left_safe, np.where(take_right, right_safe, -1)),
             "step": np.where(take_left, -1, 1), "far_weight": far_weight, "occluder": occluder}
 
 
-def _far_side_colours(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, rows: np.ndarray,
+def _far_side_colours(image: np.ndarray, holes: np.ndarray, warped_disparity: np.ndarray, rows: np.ndarray,
                       far_col: np.ndarray, step: np.ndarray, margin: int, window: int,
                       left: np.ndarray | None) -> np.ndarray:
     """(N, 3) float32 colour per run: the median of the far surface at left-view columns margin .. margin +
@@ -232,11 +207,11 @@ def _far_side_colours(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, r
     inside = (cols >= 0) & (cols < width)
     safe = np.clip(cols, 0, width - 1)
     y = rows[:, None]
-    sample_depth = depth[y, safe]
+    sample_disparity = warped_disparity[y, safe]
     joined = np.ones_like(inside)
-    joined[:, 1:] = np.abs(sample_depth[:, 1:] - sample_depth[:, :-1]) <= JOIN_PX
+    joined[:, 1:] = np.abs(sample_disparity[:, 1:] - sample_disparity[:, :-1]) <= JOIN_PX
     ok = np.logical_and.accumulate(inside & ~holes[y, safe] & joined, axis=1)
-    source = safe + sample_depth
+    source = safe + sample_disparity
     silhouette = np.floor(source[:, :1] + 0.5)
     distance = (source - silhouette) * step[:, None]
     colours = image[y, safe].astype(np.float32)  # (N, n_samples, 3)
@@ -261,7 +236,7 @@ def _far_side_colours(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, r
     return result
 
 
-def _colours_behind(left: np.ndarray, disparity: np.ndarray, depth: np.ndarray, rows: np.ndarray,
+def _colours_behind(left: np.ndarray, disparity: np.ndarray, warped_disparity: np.ndarray, rows: np.ndarray,
                     occluder: np.ndarray, margin: int, window: int) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) float32 colour and (N,) bool ``found`` per disocclusion run: the median of the left view's background
     just past its occluder's silhouette, on the surface that starts there.
@@ -276,7 +251,7 @@ def _colours_behind(left: np.ndarray, disparity: np.ndarray, depth: np.ndarray, 
     """
     width = left.shape[1]
     y = rows[:, None]
-    d_occ = depth[rows, occluder]
+    d_occ = warped_disparity[rows, occluder]
     first = np.floor(occluder + d_occ.astype(np.float64)).astype(np.int64)[:, None]
     candidates = first + np.arange(1, BEHIND_SEARCH_PX + 1)[None, :]
     here = disparity[y, np.clip(candidates, 0, width - 1)]
@@ -305,26 +280,27 @@ def _run_pixels(start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndar
     return run_of, start[run_of] + offset
 
 
-def _fill_runs(image: np.ndarray, holes: np.ndarray, depth: np.ndarray, left: np.ndarray | None,
+def _fill_runs(image: np.ndarray, holes: np.ndarray, warped_disparity: np.ndarray, left: np.ndarray | None,
                disparity: np.ndarray | None, margin: int, window: int, erosion: int,
                same_surface_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Row-wise fill of every hole run. Returns per filled pixel ``ys``, ``xs``, ``colours`` (K, 3) float32, and
     the (row, column) pairs of hole pixels no row could fill (stacked, (2, M))."""
     width = holes.shape[1]
-    runs = _classify_runs(holes, depth, same_surface_px)
+    runs = _classify_runs(holes, warped_disparity, same_surface_px)
     run_of, xs = _run_pixels(runs["start"], runs["end"])
     ys = runs["rows"][run_of]
     weight = runs["far_weight"]
     far = weight > 0
     run_colour = np.zeros((len(weight), 3), dtype=np.float32)
     if far.any():
-        run_colour[far] = _far_side_colours(image, holes, depth, runs["rows"][far], runs["far_col"][far],
+        run_colour[far] = _far_side_colours(image, holes, warped_disparity, runs["rows"][far], runs["far_col"][far],
                                             runs["step"][far], margin, window, left)
     if disparity is not None:  # a disocclusion behind a nearer left side: the background past its silhouette
+        rows, occluder = runs["rows"], runs["occluder"]
         behind = np.flatnonzero(far & runs["both"]
-                                & (depth[runs["rows"], runs["occluder"]] > depth[runs["rows"], runs["right"]]))
+                                & (warped_disparity[rows, occluder] > warped_disparity[rows, runs["right"]]))
         if len(behind):
-            colour, found = _colours_behind(left, disparity, depth, runs["rows"][behind], runs["occluder"][behind],
+            colour, found = _colours_behind(left, disparity, warped_disparity, rows[behind], occluder[behind],
                                             margin, window)
             run_colour[behind[found]] = colour[found]
     pixel_weight = weight[run_of][:, None]
@@ -371,8 +347,9 @@ def _smooth_vertically(result: np.ndarray, fy: np.ndarray, fx: np.ndarray, size:
     result[fy, fx] = _to_dtype(total / count[:, None], result.dtype)
 
 
-def _inpaint_remainder(result: np.ndarray, remainder: np.ndarray, radius: int) -> None:
-    """``cv2.inpaint`` (Telea) of the (2, M) remaining hole pixels, on their bounding box only (in place)."""
+def inpaint_remainder(result: np.ndarray, remainder: np.ndarray, radius: int) -> None:
+    """``cv2.inpaint`` (Telea) of the (2, M) (rows, columns) of hole pixels no row could fill in the (H, W, 3)
+    uint8 or uint16 picture ``result``, on their bounding box only (in place). The last step of both fills."""
     height, width = result.shape[:2]
     ry, rx = remainder
     mask_full = np.zeros((height, width), dtype=bool)
@@ -439,16 +416,16 @@ def fast_fill(warped: np.ndarray, holes: np.ndarray, depth_order: np.ndarray, *,
                          f"{getattr(disparity, 'dtype', None)}{' without left' if left is None else ''}")
     check_options(background_margin, window, edge_erosion, vertical_smooth)
     result = warped.copy()
-    depth = depth_order.astype(np.float32, copy=False)
-    holes = holes | _crack_leaks(holes, depth, same_surface_px)
+    warped_disparity = depth_order.astype(np.float32, copy=False)
+    holes = holes | _crack_leaks(holes, warped_disparity, same_surface_px)
     if not holes.any():
         return result
     surface = None if disparity is None else disparity.astype(np.float32, copy=False)
-    fy, fx, colours, remainder = _fill_runs(warped, holes, depth, left, surface, background_margin, window,
+    fy, fx, colours, remainder = _fill_runs(warped, holes, warped_disparity, left, surface, background_margin, window,
                                             edge_erosion, same_surface_px)
     result[fy, fx] = _to_dtype(colours, result.dtype)
     if vertical_smooth > 1 and len(fy):
         _smooth_vertically(result, fy, fx, vertical_smooth)
     if remainder.shape[1]:
-        _inpaint_remainder(result, remainder, inpaint_radius)
+        inpaint_remainder(result, remainder, inpaint_radius)
     return result

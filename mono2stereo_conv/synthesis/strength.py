@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import torch
 
 from ..config import StereoConfig
 
@@ -169,16 +170,23 @@ class StereoMapper:
         if not (np.isfinite(stats.scale) and stats.scale > 0):
             raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
         plan = plan or self.comfort(stats, metric)
-        # one new array, then in-place passes
-        out = np.nan_to_num(raw.astype(np.float32), copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-        np.maximum(out, np.float32(0.0), out=out)
-        np.divide(out, np.float32(stats.scale), out=out)
-        unit = self.shape_scale(plan.mode, stats)
-        if plan.mode == "divergence":
-            np.subtract(out, np.float32(stats.low), out=out)
-            np.divide(out, np.float32(max(stats.high - stats.low, 1e-6)), out=out)
-            np.clip(out, np.float32(0.0), np.float32(1.0), out=out)
-        np.multiply(out, np.float32(unit * plan.gain), out=out)
-        np.subtract(out, np.float32(plan.shift_px), out=out)
-        return np.clip(out, np.float32(-plan.behind_px), np.float32(plan.front_px), out=out)
+        return self.map_tensor(torch.from_numpy(np.ascontiguousarray(raw)), stats, plan).numpy()
 
+    def map_tensor(self, raw: torch.Tensor, stats: ScaleStats, plan: ComfortMap) -> torch.Tensor:
+        """The mapping itself, on any device (the one implementation: :meth:`__call__` is its numpy adapter):
+        (H, W) float raw disparity tensor -> (H, W) float32 pixel disparity tensor on the same device, float32
+        throughout; ``raw`` is not modified."""
+        if not (np.isfinite(stats.scale) and stats.scale > 0):
+            raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
+
+        def f32(value: float) -> torch.Tensor:
+            return torch.tensor(np.float32(value), dtype=torch.float32, device=raw.device)
+
+        # one new tensor, then in-place passes
+        out = torch.nan_to_num(raw.to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0).clamp_min_(0.0)
+        out.div_(f32(stats.scale))
+        if plan.mode == "divergence":
+            out.sub_(f32(stats.low)).div_(f32(max(stats.high - stats.low, 1e-6))).clamp_(0.0, 1.0)
+        out.mul_(f32(self.shape_scale(plan.mode, stats) * plan.gain))
+        out.sub_(f32(plan.shift_px))
+        return out.clamp_(min=f32(-plan.behind_px), max=f32(plan.front_px))

@@ -1,31 +1,49 @@
-"""The ``fast`` hole fill as batched torch operations: a port of :func:`mono2stereo_conv.synthesis.fill.fast_fill`.
+"""The ``fast`` hole fill, the reference implementation (torch, CPU and any device): background-aware filling of
+forward-warped views, a batch at a time. :mod:`mono2stereo_conv.synthesis.fill` is its CPU copy for speed (numpy),
+proved equal pixel for pixel by ``tests/test_fill_copy.py``: change the fill here and copy the change there.
 
-Same algorithm, same parameters and the same arithmetic in the same order and precision as the numpy fill (float32
-where numpy computes in float32, float64 where numpy promotes to it; MPS, which has no float64, uses float32 there),
-so that on the CPU the result equals the numpy fill (bit for bit on the test scenes and the 1080p frame of
-``benchmarks/bench_warp.py``; ``tests/test_torch_path.py`` allows one grey level) and on a GPU it is within one level
-of it. The batch is handled as one stack of B·H rows: hole runs
-never cross a row, and the vertical smoothing is kept inside each frame.
+The holes a forward warp leaves are disocclusions: background that the nearer surface hid in the left view.
+So a hole must take its colour from the FAR side of the row, never from the foreground beside it. The fill is
+built to stay put when the depth changes a little from frame to frame (``benchmarks/bench_steadiness.py``):
+every choice is either stable (which side is farther) or a continuous function of the geometry.
 
-Stages, as in the numpy fill: far pixels leaking through cracks added to the holes -> hole runs -> occluder (a
-layered left neighbour looked past), far side and crack/disocclusion ramp weight per run -> one colour per far-side
-run (median over ``window`` left-view columns beyond the silhouette, read from ``left`` at exact source columns when
-given; with ``disparity`` too, past the occluder's silhouette) -> blend of both sides for the crack share ->
-``edge_erosion`` rim -> vertical smoothing.
-The layered pixels are found with one ``cummax`` over whole rows (the numpy fill reads only the columns within the
-disparity range before each run; a maximum is exact, so both give the same pixels).
+0. Far pixels that the warp let through a 1-3 px crack of a steep near surface (specks on a leaf seen almost
+   edge-on) are filled as holes (``_crack_leaks``).
+1. The holes are cut into horizontal runs; each run's neighbours are the valid pixels just left and right of it,
+   except that a *layered* left neighbour (a pixel whose source column lies left of one already placed before
+   it: a surface a nearer one was carried past, which comes and goes as the depth changes) is looked past to the
+   surface that hides the hole's background (``_classify_runs``).
+2. The side whose warped disparity is smaller (farther) wins; when both sides lie on the same surface (a crack,
+   not a disocclusion) the two are blended linearly. Between the two the run mixes both colours with a weight
+   that ramps with the sides' disparity difference over ``SURFACE_RAMP_PX`` around ``same_surface_px``, so the
+   colour does not flip when the difference crosses a threshold from one frame to the next.
+3. A far-side run takes ONE colour: the median of the background at ``window`` left-view columns just beyond the
+   silhouette, from ``background_margin`` columns on (which skips the anti-aliased silhouette pixel). The
+   columns are counted in the LEFT view from the silhouette pixel, whose column the warp encodes exactly
+   (source column = right column + warped disparity), and read from the left view itself when it is given
+   (else by linear interpolation between the warped samples of that surface). So the colour does not depend
+   on where the warp's pixel grid happens to cut the background (a copy of the edge pixel does: it moves by up
+   to half a pixel of texture when the depth changes), a row-constant colour does not move when the hole shifts
+   sideways, and a median ignores a thin structure beside the silhouette instead of copying it into the hole.
+   Given the left view's disparity too, a disocclusion behind a nearer left side reads the background the left
+   view shows just past that occluder's silhouette (``_colours_behind``): the surface the hole really hides,
+   even in the frames where a nearer surface on the right covers all of it in the warped view.
+4. ``edge_erosion`` background pixels bordering a disocclusion are given the run's colour too (in the share of
+   the ramp's weight): the silhouette pixel is a mix of foreground and background, and left alone it draws a
+   dark (or light) seam along the fill.
+5. Filled pixels are smoothed vertically over ``vertical_smooth`` rows (hole pixels only, normalised), which
+   breaks the row-to-row streaks of per-row colours.
+6. What no row can fill (a row that is all hole) goes to ``cv2.inpaint`` (Telea) on its bounding box only.
 
-Only the last resort of the numpy fill, ``cv2.inpaint`` (Telea) on pixels no row can fill (a row that is all hole),
-has no torch version: those frames' bounding boxes go to the CPU and back, which happens only when a whole row of
-the warped view is empty (a disparity larger than the frame).
-
-Port boundary: :func:`fast_fill_batch` is the one function the torch path calls; a re-port of a changed numpy fill
-replaces this module and keeps that signature.
+Views are uint8 or uint16 RGB (high bit depth: 0..65535); the fill keeps the dtype and rounds to it. Float64
+where the copy's numpy promotes to it (MPS, which has no float64: float32). A batch is one stack of B·H rows: hole
+runs never cross a row and the vertical smoothing stays inside each frame. The layered pixels are found with one
+``cummax`` over whole rows. Step 6 (``cv2.inpaint``) is the copy's :func:`~..synthesis.fill.inpaint_remainder`, on
+the CPU, for the frames that need it (a whole row of the warped view empty).
 """
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import torch
 
@@ -42,7 +60,11 @@ from ..synthesis.fill import (
     LEAK_PX,
     SURFACE_RAMP_PX,
     check_options,
+    inpaint_remainder,
 )
+
+_MAX_VALUE = {torch.uint8: 255, torch.uint16: 65535}  # the view dtypes and their largest value
+_NUMPY_DTYPE = {torch.uint8: np.uint8, torch.uint16: np.uint16}
 
 
 def _wide(device: torch.device) -> torch.dtype:
@@ -60,14 +82,15 @@ def _hole_runs(holes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
     return rows[0::2], cols[0::2], cols[1::2]
 
 
-def _crack_leaks(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: float) -> torch.Tensor:
+def _crack_leaks(holes: torch.Tensor, warped_disparity: torch.Tensor, same_surface_px: float) -> torch.Tensor:
     """(R, W) bool: far pixels let through a crack of a steep near surface (``synthesis.fill._crack_leaks``)."""
     rows_n, width = holes.shape
     device = holes.device
     valid = ~holes
     passed = torch.zeros((rows_n, width), dtype=torch.bool, device=device)
     for k in range(1, LEAK_PX + 1):
-        passed[:, k:] |= (depth[:, :-k] - depth[:, k:] > max(k + LAYERED_PX, JOIN_PX)) & valid[:, :-k]
+        step = max(k + LAYERED_PX, JOIN_PX)
+        passed[:, k:] |= (warped_disparity[:, :-k] - warped_disparity[:, k:] > step) & valid[:, :-k]
     passed &= valid
     ys, xs = torch.nonzero(passed, as_tuple=True)
     leaks = torch.zeros((rows_n, width), dtype=torch.bool, device=device)
@@ -82,25 +105,26 @@ def _crack_leaks(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: floa
         first = solid.to(torch.int32).argmax(dim=1, keepdim=True)
         sides.append((solid.any(dim=1), safe.gather(1, first)[:, 0]))
     (has_left, left), (has_right, right) = sides
-    d_left, d_right = depth[ys, left], depth[ys, right]
+    d_left, d_right = warped_disparity[ys, left], warped_disparity[ys, right]
     leak = (has_left & has_right & (right - left - 1 <= LEAK_PX)
             & ((d_left - d_right).abs() <= same_surface_px + SURFACE_RAMP_PX / 2)
-            & (depth[ys, xs] < torch.minimum(d_left, d_right) - JOIN_PX))
+            & (warped_disparity[ys, xs] < torch.minimum(d_left, d_right) - JOIN_PX))
     leaks[ys[leak], xs[leak]] = True
     return leaks
 
 
-def _layered(holes: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+def _layered(holes: torch.Tensor, warped_disparity: torch.Tensor) -> torch.Tensor:
     """(R, W) bool: valid pixels whose source column lies left of the running maximum (``synthesis.fill._layered``)."""
     width = holes.shape[1]
     cols = torch.arange(width, dtype=torch.float32, device=holes.device)[None, :]
-    source = torch.where(holes, torch.full_like(depth, float("-inf")), cols + depth)
+    source = torch.where(holes, torch.full_like(warped_disparity, float("-inf")), cols + warped_disparity)
     before = torch.full_like(source, float("-inf"))
     before[:, 1:] = torch.cummax(source, dim=1).values[:, :-1]
     return ~holes & (source < before - LAYERED_PX)
 
 
-def _classify_runs(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: float) -> dict[str, torch.Tensor]:
+def _classify_runs(holes: torch.Tensor, warped_disparity: torch.Tensor,
+                   same_surface_px: float) -> dict[str, torch.Tensor]:
     """Per hole run of (R, W) rows: row, start, end, both sides' columns, far side, ramp weight and occluder
     (see ``synthesis.fill._classify_runs``)."""
     width = holes.shape[1]
@@ -108,21 +132,22 @@ def _classify_runs(holes: torch.Tensor, depth: torch.Tensor, same_surface_px: fl
     left_col, right_col = start - 1, end
     have_left, have_right = left_col >= 0, right_col < width
     left_safe, right_safe = left_col.clamp(0, width - 1), right_col.clamp(0, width - 1)
-    depth_left, depth_right = depth[rows, left_safe], depth[rows, right_safe]
+    left_disparity, right_disparity = warped_disparity[rows, left_safe], warped_disparity[rows, right_safe]
     both = have_left & have_right
     cols = torch.arange(width, device=holes.device)[None, :].expand(holes.shape[0], -1)
-    layered = _layered(holes, depth)
+    layered = _layered(holes, warped_disparity)
     solid = torch.where(~holes & ~layered, cols, torch.full_like(cols, -1))
     solid_left = torch.cummax(solid, dim=1).values[rows, left_safe]
     occluder = solid_left.clamp(0, width - 1)
-    look_past = both & layered[rows, left_safe] & (solid_left >= 0) & (depth[rows, occluder] > depth_right)
+    look_past = (both & layered[rows, left_safe] & (solid_left >= 0)
+                 & (warped_disparity[rows, occluder] > right_disparity))
     occluder = torch.where(look_past, occluder, left_safe)
-    depth_left = torch.where(look_past, depth[rows, occluder], depth_left)
-    ramp = (((depth_left - depth_right).abs() - same_surface_px) / SURFACE_RAMP_PX + 0.5).clamp(0.0, 1.0)
+    left_disparity = torch.where(look_past, warped_disparity[rows, occluder], left_disparity)
+    ramp = (((left_disparity - right_disparity).abs() - same_surface_px) / SURFACE_RAMP_PX + 0.5).clamp(0.0, 1.0)
     one_side = (have_left | have_right).to(torch.float32)
     far_weight = torch.where(both, ramp, one_side)
-    take_left = (have_left & ~have_right) | (both & (depth_left < depth_right))
-    take_right = (have_right & ~have_left) | (both & (depth_right <= depth_left))
+    take_left = (have_left & ~have_right) | (both & (left_disparity < right_disparity))
+    take_right = (have_right & ~have_left) | (both & (right_disparity <= left_disparity))
     far_col = torch.where(take_left, left_safe, torch.where(take_right, right_safe, torch.full_like(left_safe, -1)))
     step = torch.where(take_left, -1, 1)
     return {"rows": rows, "start": start, "end": end, "left": left_safe, "right": right_safe, "both": both,
@@ -140,7 +165,7 @@ def _median_known(values: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
     return ((ordered.gather(1, low) + ordered.gather(1, high)) / 2.0)[:, 0]
 
 
-def _far_side_colours(image: torch.Tensor, holes: torch.Tensor, depth: torch.Tensor, rows: torch.Tensor,
+def _far_side_colours(image: torch.Tensor, holes: torch.Tensor, warped_disparity: torch.Tensor, rows: torch.Tensor,
                       far_col: torch.Tensor, step: torch.Tensor, margin: int, window: int,
                       left: torch.Tensor | None) -> torch.Tensor:
     """(N, 3) float32 colour per run: the median of the far surface at left-view columns margin .. margin +
@@ -153,11 +178,11 @@ def _far_side_colours(image: torch.Tensor, holes: torch.Tensor, depth: torch.Ten
     inside = (cols >= 0) & (cols < width)
     safe = cols.clamp(0, width - 1)
     y = rows[:, None]
-    sample_depth = depth[y, safe]
+    sample_disparity = warped_disparity[y, safe]
     joined = torch.ones_like(inside)
-    joined[:, 1:] = (sample_depth[:, 1:] - sample_depth[:, :-1]).abs() <= JOIN_PX
+    joined[:, 1:] = (sample_disparity[:, 1:] - sample_disparity[:, :-1]).abs() <= JOIN_PX
     ok = (inside & ~holes[y, safe] & joined).to(torch.int32).cumprod(dim=1).bool()  # logical_and.accumulate
-    source = safe.to(wide) + sample_depth.to(wide)
+    source = safe.to(wide) + sample_disparity.to(wide)
     silhouette = torch.floor(source[:, :1] + 0.5)
     distance = (source - silhouette) * step[:, None].to(wide)
     colours = image[y, safe].to(torch.float32)  # (N, n_samples, 3)
@@ -183,14 +208,14 @@ def _far_side_colours(image: torch.Tensor, holes: torch.Tensor, depth: torch.Ten
     return result
 
 
-def _colours_behind(left: torch.Tensor, disparity: torch.Tensor, depth: torch.Tensor, rows: torch.Tensor,
+def _colours_behind(left: torch.Tensor, disparity: torch.Tensor, warped_disparity: torch.Tensor, rows: torch.Tensor,
                     occluder: torch.Tensor, margin: int, window: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(N, 3) float32 colour and (N,) bool ``found`` per disocclusion run: the median of the left view's background
     just past its occluder's silhouette (see ``synthesis.fill._colours_behind``)."""
     width = left.shape[1]
     device = left.device
     y = rows[:, None]
-    d_occ = depth[rows, occluder]
+    d_occ = warped_disparity[rows, occluder]
     wide = _wide(device)
     first = torch.floor(occluder.to(wide) + d_occ.to(wide)).to(torch.int64)[:, None]
     candidates = first + torch.arange(1, BEHIND_SEARCH_PX + 1, device=device)[None, :]
@@ -253,25 +278,27 @@ def _erosion_rim(image: torch.Tensor, holes: torch.Tensor, runs: dict[str, torch
     return extra_y, extra_x, extra_c
 
 
-def _fill_runs(image: torch.Tensor, holes: torch.Tensor, depth: torch.Tensor, left: torch.Tensor | None,
+def _fill_runs(image: torch.Tensor, holes: torch.Tensor, warped_disparity: torch.Tensor, left: torch.Tensor | None,
                disparity: torch.Tensor | None, margin: int, window: int, erosion: int, same_surface_px: float
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Row-wise fill of every hole run of (R, W) rows. Returns per filled pixel ``ys``, ``xs``, ``colours`` (K, 3)
     float32, and the rows and columns of the hole pixels no row could fill (see ``synthesis.fill._fill_runs``)."""
-    runs = _classify_runs(holes, depth, same_surface_px)
+    runs = _classify_runs(holes, warped_disparity, same_surface_px)
     run_of, xs = _run_pixels(runs["start"], runs["end"])
     ys = runs["rows"][run_of]
     weight = runs["far_weight"]
     far = weight > 0
     run_colour = torch.zeros((len(weight), 3), dtype=torch.float32, device=image.device)
     if bool(far.any()):
-        run_colour[far] = _far_side_colours(image, holes, depth, runs["rows"][far], runs["far_col"][far],
+        run_colour[far] = _far_side_colours(image, holes, warped_disparity, runs["rows"][far], runs["far_col"][far],
                                             runs["step"][far], margin, window, left)
     if disparity is not None:  # a disocclusion behind a nearer left side: the background past its silhouette
         rows, occluder = runs["rows"], runs["occluder"]
-        behind = torch.nonzero(far & runs["both"] & (depth[rows, occluder] > depth[rows, runs["right"]])).squeeze(1)
+        behind = torch.nonzero(far & runs["both"]
+                               & (warped_disparity[rows, occluder] > warped_disparity[rows, runs["right"]])).squeeze(1)
         if len(behind):
-            colour, found = _colours_behind(left, disparity, depth, rows[behind], occluder[behind], margin, window)
+            colour, found = _colours_behind(left, disparity, warped_disparity, rows[behind], occluder[behind],
+                                            margin, window)
             run_colour[behind[found]] = colour[found]
     pixel_weight = weight[run_of][:, None]
     colours = run_colour[run_of] * pixel_weight
@@ -297,11 +324,13 @@ def _last_of_duplicates(ys: torch.Tensor, xs: torch.Tensor, shape: tuple[int, in
     return last[flat] == order
 
 
-def _round_u8(values: torch.Tensor) -> torch.Tensor:
-    return values.round().clamp_(0, 255).to(torch.uint8)
+def _to_dtype(values: torch.Tensor, like: torch.Tensor, maximum: int) -> torch.Tensor:
+    """Float colours rounded (half to even) and clamped to [0, maximum], in the dtype of the buffer ``like``."""
+    return values.round().clamp_(0, maximum).to(like.dtype)
 
 
-def _vertical_smooth(result: torch.Tensor, fy: torch.Tensor, fx: torch.Tensor, height: int, window: int) -> None:
+def _vertical_smooth(result: torch.Tensor, fy: torch.Tensor, fx: torch.Tensor, height: int, window: int,
+                     maximum: int) -> None:
     """Average each filled pixel with the filled pixels within ``window // 2`` rows of it in its own frame."""
     rows_n, width = result.shape[:2]
     done = torch.zeros((rows_n, width), dtype=torch.bool, device=result.device)
@@ -317,30 +346,26 @@ def _vertical_smooth(result: torch.Tensor, fy: torch.Tensor, fx: torch.Tensor, h
         weight = (done[y, fx] & inside).to(torch.float32)
         total += result[y, fx].to(torch.float32) * weight[:, None]
         count += weight
-    result[fy, fx] = _round_u8(total / count[:, None])
+    result[fy, fx] = _to_dtype(total / count[:, None], result, maximum)
 
 
-def _inpaint_rest(result: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, height: int, radius: int) -> None:
-    """``cv2.inpaint`` (Telea) on the bounding box of the pixels no row could fill, frame by frame, on the CPU."""
+def _inpaint_rest(result: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, height: int, radius: int,
+                  dtype: np.dtype) -> None:
+    """The numpy fill's ``cv2.inpaint`` (Telea) step, frame by frame on the CPU, for the pixels no row could fill."""
     frames = ys // height
     for frame in torch.unique(frames).tolist():
         sel = frames == frame
-        ry, rx = (ys[sel] - frame * height).cpu().numpy(), xs[sel].cpu().numpy()
-        pad = radius + 2
-        y0, y1 = max(int(ry.min()) - pad, 0), min(int(ry.max()) + pad + 1, height)
-        x0, x1 = max(int(rx.min()) - pad, 0), min(int(rx.max()) + pad + 1, result.shape[1])
-        view = result[frame * height + y0: frame * height + y1, x0:x1]
-        mask = np.zeros(view.shape[:2], dtype=np.uint8)
-        mask[ry - y0, rx - x0] = 255
-        crop = np.ascontiguousarray(view.cpu().numpy())
-        view.copy_(torch.from_numpy(cv2.inpaint(crop, mask, radius, cv2.INPAINT_TELEA)))
+        rows = slice(frame * height, (frame + 1) * height)
+        picture = result[rows].cpu().numpy().astype(dtype)
+        inpaint_remainder(picture, np.stack([(ys[sel] - frame * height).cpu().numpy(), xs[sel].cpu().numpy()]), radius)
+        result[rows] = torch.from_numpy(picture).to(result.device, result.dtype)
 
 
 def _check_inputs(warped: torch.Tensor, holes: torch.Tensor, depth_order: torch.Tensor,
                   left: torch.Tensor | None) -> None:
     if not isinstance(warped, torch.Tensor) or warped.ndim != 4 or warped.shape[-1] != 3 \
-            or warped.dtype != torch.uint8:
-        raise ValueError(f"warped must be a (B, H, W, 3) uint8 tensor, got {getattr(warped, 'shape', None)} "
+            or warped.dtype not in _MAX_VALUE:
+        raise ValueError(f"warped must be a (B, H, W, 3) uint8 or uint16 tensor, got {getattr(warped, 'shape', None)} "
                          f"{getattr(warped, 'dtype', None)}")
     if not isinstance(holes, torch.Tensor) or holes.shape != warped.shape[:3] or holes.dtype != torch.bool:
         raise ValueError(f"holes must be a (B, H, W) bool tensor matching warped, got "
@@ -350,9 +375,9 @@ def _check_inputs(warped: torch.Tensor, holes: torch.Tensor, depth_order: torch.
         raise ValueError(f"depth_order must be a (B, H, W) float tensor matching warped, got "
                          f"{getattr(depth_order, 'shape', None)} {getattr(depth_order, 'dtype', None)}")
     if left is not None and (not isinstance(left, torch.Tensor) or left.shape != warped.shape
-                             or left.dtype != torch.uint8):
-        raise ValueError(f"left must be the (B, H, W, 3) uint8 views the warp was made from, matching warped "
-                         f"{tuple(warped.shape)}, got {getattr(left, 'shape', None)} {getattr(left, 'dtype', None)}")
+                             or left.dtype != warped.dtype):
+        raise ValueError(f"left must be the (B, H, W, 3) views the warp was made from, matching warped "
+                         f"{tuple(warped.shape)} {warped.dtype}, got {getattr(left, 'shape', None)} {getattr(left, 'dtype', None)}")
     for name, tensor in (("holes", holes), ("depth_order", depth_order), ("left", left)):
         if tensor is not None and tensor.device != warped.device:
             raise ValueError(f"{name} is on {tensor.device}, warped on {warped.device}: they must share a device")
@@ -378,17 +403,17 @@ def fast_fill_batch(warped: torch.Tensor, holes: torch.Tensor, depth_order: torc
     """Fill the holes of a batch of warped views with background colour (see ``synthesis.fill.fast_fill``).
 
     Args:
-        warped: (B, H, W, 3) uint8 warped views (values at holes are ignored).
+        warped: (B, H, W, 3) uint8 or uint16 warped views (values at holes are ignored).
         holes: (B, H, W) bool, True where the warp left the pixel empty.
         depth_order: (B, H, W) float warped disparity (larger = nearer) from the warp's z-buffer.
-        left: the (B, H, W, 3) uint8 views the warp was made from (optional); given, the background colours are
+        left: the (B, H, W, 3) views the warp was made from (optional); given, the background colours are
             read from them at the exact source columns, as ``fast_fill(..., left=left)``.
         disparity: the (B, H, W) float disparity of ``left`` the warp was given (optional; needs ``left``), as
             ``fast_fill(..., disparity=disparity)``.
         The other arguments as in ``fast_fill``. All tensors on one device.
 
     Returns:
-        (B, H, W, 3) uint8 filled views on the input's device.
+        (B, H, W, 3) filled views of ``warped``'s dtype, on its device.
     """
     _check_inputs(warped, holes, depth_order, left)
     _check_disparity(disparity, warped, left)
@@ -396,21 +421,22 @@ def fast_fill_batch(warped: torch.Tensor, holes: torch.Tensor, depth_order: torc
     batch, height, width, _ = warped.shape
     image = warped.reshape(batch * height, width, 3)
     mask = holes.reshape(batch * height, width)
-    depth = depth_order.reshape(batch * height, width).to(torch.float32)
+    warped_disparity = depth_order.reshape(batch * height, width).to(torch.float32)
     source = None if left is None else left.reshape(batch * height, width, 3)
     surface = None if disparity is None else disparity.reshape(batch * height, width).to(torch.float32)
-    result = image.clone()
-    mask = mask | _crack_leaks(mask, depth, same_surface_px)
+    maximum = _MAX_VALUE[warped.dtype]
+    result = image.clone() if warped.dtype == torch.uint8 else image.to(torch.int32)  # uint16 has no index_put
+    mask = mask | _crack_leaks(mask, warped_disparity, same_surface_px)
     if not bool(mask.any()):
-        return result.view_as(warped)
-    fy, fx, colours, rest_y, rest_x = _fill_runs(image, mask, depth, source, surface, background_margin, window,
+        return image.clone().view_as(warped)
+    fy, fx, colours, rest_y, rest_x = _fill_runs(image, mask, warped_disparity, source, surface, background_margin, window,
                                                  edge_erosion, same_surface_px)
     if edge_erosion > 0 and len(fy):
         keep = _last_of_duplicates(fy, fx, (batch * height, width))
         fy, fx, colours = fy[keep], fx[keep], colours[keep]
-    result[fy, fx] = _round_u8(colours)
+    result[fy, fx] = _to_dtype(colours, result, maximum)
     if vertical_smooth > 1 and len(fy):
-        _vertical_smooth(result, fy, fx, height, vertical_smooth)
+        _vertical_smooth(result, fy, fx, height, vertical_smooth, maximum)
     if len(rest_y):
-        _inpaint_rest(result, rest_y, rest_x, height, inpaint_radius)
-    return result.view_as(warped)
+        _inpaint_rest(result, rest_y, rest_x, height, inpaint_radius, np.dtype(_NUMPY_DTYPE[warped.dtype]))
+    return result.to(warped.dtype).view_as(warped)

@@ -98,20 +98,8 @@ class DeviceDepthStage(DepthStage):
 
 
 def map_disparity(raw: torch.Tensor, stats: ScaleStats, mapper: StereoMapper, plan: ComfortMap) -> torch.Tensor:
-    """``StereoMapper.__call__`` on a (H, W) float32 tensor: the same float32 operations in the same order."""
-    if not (np.isfinite(stats.scale) and stats.scale > 0):
-        raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
-
-    def f32(value: float) -> torch.Tensor:
-        return torch.tensor(np.float32(value), dtype=torch.float32, device=raw.device)
-
-    out = torch.nan_to_num(raw.to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0).clamp_min_(0.0)
-    out = out / f32(stats.scale)
-    if plan.mode == "divergence":
-        out = ((out - f32(stats.low)) / f32(max(stats.high - stats.low, 1e-6))).clamp_(0.0, 1.0)
-    out = out * f32(mapper.shape_scale(plan.mode, stats) * plan.gain)
-    out = out - f32(plan.shift_px)
-    return torch.maximum(torch.minimum(out, f32(plan.front_px)), f32(-plan.behind_px))
+    """``StereoMapper.__call__`` on a (H, W) float32 tensor on any device (:meth:`StereoMapper.map_tensor`)."""
+    return mapper.map_tensor(raw, stats, plan)
 
 
 class TorchDisparityMapping(DisparityMapping):
