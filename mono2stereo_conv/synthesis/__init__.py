@@ -34,6 +34,7 @@ __all__ = [
     "forward_warp",
     "frame_stats",
     "synthesize_pair",
+    "symmetric_views",
     "synthesize_view",
 ]
 
@@ -111,9 +112,7 @@ def synthesize_pair(left: np.ndarray, disparity_px: np.ndarray, stereo: StereoCo
     """Build the stereo pair (left_view, right_view) for a frame.
 
     ``stereo.symmetric=False``: the left view is the input, untouched; the right view is warped by d.
-    ``stereo.symmetric=True``: each eye is warped by half: the right eye by +d/2 and the left eye by -d/2
-    (points move right in the left eye). The left eye is computed on the mirrored frame, where it is a right
-    view, so the same depth order and far-side fill apply.
+    ``stereo.symmetric=True``: each eye is warped by half (:func:`symmetric_views`).
 
     Args:
         left: (H, W, 3) uint8 or uint16 RGB input frame (the views keep its dtype).
@@ -126,9 +125,42 @@ def synthesize_pair(left: np.ndarray, disparity_px: np.ndarray, stereo: StereoCo
     if not stereo.symmetric:
         right_view, _ = synthesize_view(left, disparity_px, fill, new_shot=new_shot)
         return left, right_view
-    half = disparity_px * np.float32(0.5)
-    right_view, _ = synthesize_view(left, half, fill, new_shot=new_shot)
-    mirrored = np.ascontiguousarray(left[:, ::-1])
-    # new_shot only for the first eye: a temporal filler keeps one reference per eye and must not be reset twice
-    mirrored_view, _ = synthesize_view(mirrored, np.ascontiguousarray(half[:, ::-1]), fill, new_shot=False)
-    return np.ascontiguousarray(mirrored_view[:, ::-1]), right_view
+
+    def views(images: np.ndarray, disparities: np.ndarray, shots: list[bool]) -> np.ndarray:
+        return np.stack([synthesize_view(image, disparity, fill, new_shot=shot)[0]
+                         for image, disparity, shot in zip(images, disparities, shots, strict=True)])
+
+    lefts, rights = symmetric_views(left[None], disparity_px[None], [new_shot], views, _mirror_numpy,
+                                    _interleave_numpy)
+    return lefts[0], rights[0]
+
+
+def _mirror_numpy(batch: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(batch[:, :, ::-1])
+
+
+def _interleave_numpy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.stack([a, b], axis=1).reshape(-1, *a.shape[1:])
+
+
+def symmetric_views(lefts, disparity, new_shot: list[bool], views: Callable, mirror: Callable, interleave: Callable):
+    """The two eyes of symmetric stereo for a batch of B frames, numpy or torch (the one implementation of both paths).
+
+    The right eye is warped by +d/2 and the left eye by -d/2 (points move right in the left eye). The left eye is
+    computed on the mirrored frame, where it is a right view, so the same depth order and far-side fill apply. One
+    call ``views(images, disparities, new_shot)`` synthesises the 2B right views of (frame, mirrored frame) pairs,
+    interleaved per frame, so a temporal filler sees each frame's right eye, then its left eye; ``new_shot`` reaches
+    the right eye only (a temporal filler keeps one reference per eye and must not be reset twice).
+
+    Args:
+        lefts: (B, H, W, 3) frames; disparity: (B, H, W) float32 total pixel disparity between the eyes.
+        new_shot: B flags. ``mirror(batch)``: flip a batch along its width axis (2); ``interleave(a, b)``:
+            (a0, b0, a1, b1, ...) along the batch axis.
+
+    Returns:
+        (left eyes, right eyes), each (B, H, W, 3).
+    """
+    half = disparity * 0.5  # float32 stays float32 (a Python float is weak in numpy and torch)
+    both = views(interleave(lefts, mirror(lefts)), interleave(half, mirror(half)),
+                 [flag for shot in new_shot for flag in (shot, False)])
+    return mirror(both[1::2]), both[0::2]

@@ -27,6 +27,7 @@ from ..io.reader import Frame
 from ..stages.records import DepthRecord, DisparityRecord, StatsRecord, StereoFrame
 from ..stages.depth import DepthStage
 from ..stages.mapping import DisparityMapping
+from ..synthesis import symmetric_views
 from ..synthesis.strength import ComfortMap, ScaleStats, StereoMapper
 from ..synthesis.warp import DEFAULT_EDGE_THRESHOLD, DEFAULT_SNAP_RADIUS, _warp_core, snap_depth_edges
 from .fast_fill import fast_fill_batch
@@ -182,7 +183,7 @@ def batch_filler(filler: str | Callable[..., Any]) -> BatchFiller:
 class TorchViewSynthesis:
     """:class:`~mono2stereo_conv.stages.ViewSynthesis` on the device, ``batch_size`` records per warp and fill.
 
-    Symmetric stereo warps both eyes in one batch (the left eye on the mirrored frame, as ``synthesize_pair``).
+    Symmetric stereo warps both eyes in one batch (:func:`~mono2stereo_conv.synthesis.symmetric_views`).
     ``new_shot`` reaches the filler for the first eye only, as on the numpy path.
     """
 
@@ -212,18 +213,22 @@ class TorchViewSynthesis:
                 rights = self._view(lefts, disparity, shots)
                 views = list(zip(lefts, rights, strict=True))
             else:
-                # interleaved (right eye, mirrored left eye) per frame: a temporal filler sees the numpy path's order
-                half = disparity * 0.5
-                images = torch.stack([lefts, lefts.flip(2)], dim=1).flatten(0, 1)
-                both = self._view(images, torch.stack([half, half.flip(2)], dim=1).flatten(0, 1),
-                                  [flag for shot in shots for flag in (shot, False)])
-                views = list(zip(both[1::2].flip(2), both[0::2], strict=True))
+                views = list(zip(*symmetric_views(lefts, disparity, shots, self._view, _mirror, _interleave),
+                                 strict=True))
         for rec, (left, right) in zip(records, views, strict=True):
             yield DeviceStereoFrame(rec.frame, left, right, rec.disparity, rec.state)
 
     def _view(self, lefts: torch.Tensor, disparity: torch.Tensor, shots: list[bool]) -> torch.Tensor:
         warped, holes, depth = warp_batch(lefts, disparity)
         return self.fill(lefts, disparity, warped, holes, depth, shots)
+
+
+def _mirror(batch: torch.Tensor) -> torch.Tensor:
+    return batch.flip(2)
+
+
+def _interleave(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.stack([a, b], dim=1).flatten(0, 1)
 
 
 def _device_rgb(frame: Frame, device: torch.device) -> torch.Tensor:
