@@ -4,6 +4,10 @@ What is measured:
 * ``forward_warp`` (torch, CPU) and ``fast_fill`` (numpy + OpenCV) on a synthetic 1080p frame: a natural image
   (skimage's astronaut, resized) with a layered disparity (a slanted floor ramp plus near boxes, 2-40 px), so that
   about 4 % of the right view are disocclusions and border. Median of ``--repeats`` runs after one warm-up.
+* The same on a real picture: Middlebury motorcycle (``skimage.data.stereo_motorcycle()``, its ground truth
+  densified as in the tests, ``tests/middlebury.py``) resized to 1920x1080, its disparity spread linearly over the
+  default 3 % depth budget (2 % of the width behind the screen to 1 % in front: -38.4 .. +19.2 px), about 5 %
+  holes along real, ragged depth edges.
 * The reference: a straightforward per-pixel implementation in plain Python (one loop iteration per left pixel:
   round x - d, z-test, write; then per hole pixel: walk to the nearest valid pixel on each side and copy the
   farther one). It runs on ``--reference-rows`` rows of the same frame and is scaled to 1080 rows (the work is
@@ -20,7 +24,9 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -29,7 +35,11 @@ from skimage import data
 
 from mono2stereo_conv.synthesis import fast_fill, forward_warp
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from middlebury import motorcycle_disparity  # noqa: E402
+
 HEIGHT, WIDTH = 1080, 1920
+BUDGET_BEHIND, BUDGET_FRONT = 0.02, 0.01  # the default parallax_behind_pct / parallax_front_pct, as fractions
 
 
 def make_frame() -> tuple[np.ndarray, np.ndarray]:
@@ -44,6 +54,31 @@ def make_frame() -> tuple[np.ndarray, np.ndarray]:
         box = disparity[y0:y0 + h, x0:x0 + w]
         np.maximum(box, depth, out=box)
     return image, disparity.astype(np.float32)
+
+
+def make_motorcycle() -> tuple[np.ndarray, np.ndarray]:
+    """Middlebury motorcycle at 1080p, its disparity spread over the default depth budget (-2 % .. +1 % of W)."""
+    left, _, ground_truth = data.stereo_motorcycle()
+    disparity, _ = motorcycle_disparity(ground_truth)
+    image = cv2.resize(left, (WIDTH, HEIGHT), interpolation=cv2.INTER_CUBIC)
+    disparity = cv2.resize(disparity, (WIDTH, HEIGHT), interpolation=cv2.INTER_LINEAR)
+    unit = (disparity - disparity.min()) / (disparity.max() - disparity.min())
+    return image, (WIDTH * (-BUDGET_BEHIND + (BUDGET_FRONT + BUDGET_BEHIND) * unit)).astype(np.float32)
+
+
+def time_warp_fill(image: np.ndarray, disparity: np.ndarray, repeats: int) -> tuple[tuple, tuple, float]:
+    """(warp wall, CPU), (fill wall, CPU), hole fraction of the frame."""
+    state = {}
+
+    def warp() -> None:
+        state["warp"] = forward_warp(image, disparity, return_depth_order=True)
+
+    def fill() -> None:
+        warped, holes, order = state["warp"]
+        state["filled"] = fast_fill(warped, holes, order, left=image, disparity=disparity)  # as synthesize_view does
+
+    warp_times = time_it(warp, repeats)
+    return warp_times, time_it(fill, repeats), float(state["warp"][1].mean())
 
 
 def reference_warp_fill(image: np.ndarray, disparity: np.ndarray) -> np.ndarray:
@@ -95,31 +130,23 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     image, disparity = make_frame()
-
-    state = {}
-
-    def warp() -> None:
-        state["warp"] = forward_warp(image, disparity, return_depth_order=True)
-
-    def fill() -> None:
-        warped, holes, order = state["warp"]
-        state["filled"] = fast_fill(warped, holes, order, left=image, disparity=disparity)  # as synthesize_view does
-
-    warp_wall, warp_cpu = time_it(warp, args.repeats)
-    fill_wall, fill_cpu = time_it(fill, args.repeats)
-    holes = state["warp"][1]
+    (warp_wall, warp_cpu), (fill_wall, fill_cpu), holes = time_warp_fill(image, disparity, args.repeats)
+    (m_warp_wall, m_warp_cpu), (m_fill_wall, m_fill_cpu), m_holes = time_warp_fill(*make_motorcycle(), args.repeats)
     rows = args.reference_rows
     start_wall, start_cpu = time.perf_counter(), time.process_time()
     reference_warp_fill(image[:rows], disparity[:rows])
     reference_wall = (time.perf_counter() - start_wall) * HEIGHT / rows
     reference_cpu = (time.process_time() - start_cpu) * HEIGHT / rows
     total_wall, total_cpu = warp_wall + fill_wall, warp_cpu + fill_cpu
-    print(f"frame {WIDTH}x{HEIGHT}, holes {holes.mean() * 100:.1f} %, torch threads {torch.get_num_threads()}, "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    print(f"frame {WIDTH}x{HEIGHT}, holes {holes * 100:.1f} % (synthetic), {m_holes * 100:.1f} % (motorcycle), "
+          f"torch threads {torch.get_num_threads()}, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print("                     wall ms/frame   CPU ms/frame")
     print(f"forward_warp         {warp_wall * 1000:10.1f}   {warp_cpu * 1000:10.1f}")
     print(f"fast_fill            {fill_wall * 1000:10.1f}   {fill_cpu * 1000:10.1f}")
     print(f"warp + fast fill     {total_wall * 1000:10.1f}   {total_cpu * 1000:10.1f}   (target <= 200 ms)")
+    print(f"motorcycle warp      {m_warp_wall * 1000:10.1f}   {m_warp_cpu * 1000:10.1f}")
+    print(f"motorcycle fill      {m_fill_wall * 1000:10.1f}   {m_fill_cpu * 1000:10.1f}")
+    print(f"motorcycle total     {(m_warp_wall + m_fill_wall) * 1000:10.1f}   {(m_warp_cpu + m_fill_cpu) * 1000:10.1f}")
     print(f"per-pixel reference  {reference_wall * 1000:10.1f}   {reference_cpu * 1000:10.1f}   "
           f"(plain Python, {rows} rows scaled to {HEIGHT})")
     print(f"speed-up vs reference: {reference_wall / total_wall:.1f}x wall, {reference_cpu / total_cpu:.1f}x CPU")

@@ -3,7 +3,7 @@
 No file I/O happens here. The caller owns the device (``ConvertConfig.device``) and progress reporting.
 The path of one frame is :meth:`StereoConverter.process`, read top-down; the stages are in
 :mod:`mono2stereo_conv.stages`, their device twins in :mod:`mono2stereo_conv.torchpath` (chosen by
-``ConvertConfig.synthesis.backend``: see :attr:`StereoConverter.uses_torch_path`).
+chosen once as :attr:`StereoConverter.backend`, :mod:`mono2stereo_conv.backend`).
 """
 
 from __future__ import annotations
@@ -14,21 +14,14 @@ from typing import Any
 
 import numpy as np
 
+from .backend import Backend, choose_backend
 from .config import ConvertConfig, build_config
 from .depth.base import DepthSource
 from .io.reader import Frame, SourceInfo
 from .io.segments import EncodeSettings
 from .layouts import Layout
 from .layouts import get as get_layout
-from .stages import (
-    DepthStage,
-    DepthStatistics,
-    DisparityMapping,
-    DisparityRecord,
-    ShotDetector,
-    StereoFrame,
-    ViewSynthesis,
-)
+from .stages import DepthStatistics, DisparityRecord, ShotDetector, StereoFrame
 
 __all__ = ["StereoConverter", "StereoFrame", "as_rgb_uint8"]
 
@@ -73,33 +66,32 @@ class StereoConverter:
         self._filler = filler
         self._info: SourceInfo | None = None
         self._loaded = False
+        self._backend: Backend | None = None
 
     # -- set-up -----------------------------------------------------------------------------------------
     @property
-    def device(self) -> str:
-        from .devices import resolve_device
+    def backend(self) -> Backend:
+        """The numpy or torch backend of this converter, chosen once from the config (:func:`choose_backend`)."""
+        if self._backend is None:
+            self._backend = choose_backend(self.config)
+        return self._backend
 
-        return str(resolve_device(self.config.device))
+    @property
+    def device(self) -> str:
+        return str(self.backend.device)
 
     @property
     def depth_source(self) -> DepthSource:
         if self._depth is None:
             from .depth import create_depth_source
 
-            self._depth = create_depth_source(self.config.depth, device=self.device)
-            if self.uses_torch_path and hasattr(self._depth, "keep_on_device"):
-                self._depth.keep_on_device = True  # the torch path reads the maps where the model left them
+            self._depth = self.backend.prepare_source(create_depth_source(self.config.depth, device=self.device))
         return self._depth
 
     @property
     def uses_torch_path(self) -> bool:
-        """Whether the frames go through the torch path: ``synthesis.backend`` torch, or auto on a CUDA device."""
-        backend = self.config.synthesis.backend
-        if backend == "auto":
-            from .devices import resolve_device
-
-            return resolve_device(self.config.device).type == "cuda"
-        return backend == "torch"
+        """Whether the frames go through the torch path (``backend.on_device``)."""
+        return self.backend.on_device
 
     def load(self) -> None:
         """Resolve and load every model now (so that missing weights fail before any output is written)."""
@@ -114,10 +106,10 @@ class StereoConverter:
         fill = self.config.fill
         if fill.method == "fast":
             return "fast"
-        from .devices import low_precision_dtype, resolve_device
+        from .devices import low_precision_dtype
         from .inpaint import Mono2StereoInpainter
 
-        device = resolve_device(self.config.device)
+        device = self.backend.device
         return Mono2StereoInpainter.from_pretrained(weights_dir=self.config.depth.weights_dir, fill=fill,
                                                     device=str(device), dtype=low_precision_dtype(device),
                                                     revisions=dict(self.config.depth.revisions))
@@ -153,34 +145,19 @@ class StereoConverter:
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
         cfg, state, size = self.config, state or {}, (self._info.height, self._info.width)
-        depth, mapping, _ = self._backend_stages()
-        records = depth(self.depth_source)(frames)
+        records = self.backend.depth_stage(self.depth_source)(frames)
         if from_index:
             records = (r for r in records if r.frame.index >= from_index)
         records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"))(records)
         records = DepthStatistics(cfg.temporal, state.get("statistics"),
                                   zero_percentile=cfg.stereo.zero_percentile)(records)
-        return mapping(cfg.stereo, size, state.get("mapping"))(records)
+        return self.backend.mapping_stage(cfg.stereo, size, state.get("mapping"))(records)
 
     def render(self, records: Iterable[DisparityRecord]) -> Iterator[StereoFrame]:
         """The per-frame half of :meth:`process`: synthesis (stateless but for the filler)."""
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
-        _, _, synthesis = self._backend_stages()
-        return synthesis(self.config.stereo, self._filler)(records)
-
-    def _backend_stages(self):
-        """The depth, mapping and synthesis stage factories of the configured backend (numpy, or the torch
-        twins in :mod:`mono2stereo_conv.torchpath`, whose records hold device tensors)."""
-        if not self.uses_torch_path:
-            return DepthStage, DisparityMapping, ViewSynthesis
-        from .devices import resolve_device
-        from .torchpath.stages import DeviceDepthStage, TorchDisparityMapping, TorchViewSynthesis
-
-        device, batch = resolve_device(self.config.device), self.config.depth.batch_size
-        return (lambda source: DeviceDepthStage(source, device),
-                lambda stereo, size, state: TorchDisparityMapping(stereo, size, device, state),
-                lambda stereo, filler: TorchViewSynthesis(stereo, filler, batch_size=batch))
+        return self.backend.synthesis_stage(self.config.stereo, self._filler)(records)
 
     def convert(self, frames: Iterable[Any]) -> Iterator[StereoFrame]:
         """Python API: iterate (H, W, 3) RGB frames (numpy or torch; uint8 or float in [0, 1])."""
@@ -199,27 +176,16 @@ class StereoConverter:
                 yield f
 
         for out in self.process(same_size()):
-            yield out.to_numpy() if self.uses_torch_path else out
+            yield self.backend.to_host(out)
 
     def pictures(self, item: Any, layout: Layout, settings: EncodeSettings) -> list:
-        """What the segment encoder takes for one output of :meth:`process`: the layout's RGB picture(s), or on the
-        torch path encoder-ready frames converted on the device (``torchpath.output.device_pictures``)."""
-        anaglyph = self.config.output.anaglyph
-        if self.uses_torch_path:
-            from .torchpath.output import device_pictures
-
-            return device_pictures(item, layout, settings, anaglyph_method=anaglyph)
-        return layout.pack(item.left, item.right, anaglyph_method=anaglyph)
+        """What the segment encoder takes for one output of :meth:`process` (:meth:`Backend.pictures`)."""
+        return self.backend.pictures(item, layout, settings, anaglyph_method=self.config.output.anaglyph)
 
     def encode_settings(self, settings: EncodeSettings) -> tuple[EncodeSettings, str | None]:
         """The planned encoder settings for this converter's path: on the torch path on CUDA, the NVENC twin of a
         software encoder when it opens (else unchanged, with the warning why)."""
-        if not self.uses_torch_path:
-            return settings, None
-        from .devices import resolve_device
-        from .torchpath.output import prefer_nvenc
-
-        return prefer_nvenc(settings, resolve_device(self.config.device))
+        return self.backend.encode_settings(settings)
 
     def pack(self, out: StereoFrame) -> np.ndarray:
         """The packed output picture of ``out`` in the configured layout (two-stream: not packable)."""

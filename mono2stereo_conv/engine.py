@@ -225,8 +225,8 @@ def high_bit_depth(reader, plan: OutputPlan, converter: StereoConverter) -> tupl
     deep_output = any(bits in plan.encode.pix_fmt for bits in ("10", "12", "16"))
     if not deep_output or not isinstance(reader, VideoReader) or reader.info.bit_depth <= 8:
         return False, None
-    if converter.uses_torch_path:
-        why = "the torch synthesis path (synthesis.backend torch, or auto on CUDA)"
+    if converter.backend.eight_bit_only:
+        why = converter.backend.eight_bit_only
     elif converter.config.fill.method != "fast":
         why = f"the {converter.config.fill.method} filler"
     else:

@@ -36,3 +36,14 @@ def test_only_the_cli_package_imports_the_cli():
                     node.module.endswith(".cli") or ".cli." in f".{node.module}." or node.module == "cli"):
                 offenders.append(f"{path.relative_to(PACKAGE)}: from {'.' * node.level}{node.module}")
     assert not offenders, offenders
+
+
+def test_no_private_name_is_imported_across_modules():
+    """A leading underscore means "this module only": no ``from .x import _name`` inside the package."""
+    offenders = []
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("mono2stereo_conv")):
+                offenders += [f"{path.relative_to(PACKAGE)}: {'.' * node.level}{node.module} import {alias.name}"
+                              for alias in node.names if alias.name.startswith("_") and not alias.name.startswith("__")]
+    assert not offenders, offenders

@@ -8,6 +8,7 @@ import torch
 from skimage import data
 
 from mono2stereo_conv import StereoConverter, build_config
+from mono2stereo_conv.backend import NumpyBackend, TorchBackend
 from mono2stereo_conv.config import StereoConfig
 from mono2stereo_conv.depth.file_source import ArrayDepthSource
 from mono2stereo_conv.layouts import get as get_layout
@@ -261,6 +262,39 @@ def test_torch_path_calls_a_frame_filler_in_numpy_order():
 def test_auto_backend_follows_the_device():
     assert not StereoConverter(build_config(overrides={"device": "cpu"})).uses_torch_path
     assert StereoConverter(build_config(overrides={"device": "cpu", "synthesis": {"backend": "torch"}})).uses_torch_path
+
+
+@pytest.mark.parametrize("backend, kind", [("numpy", NumpyBackend), ("torch", TorchBackend), ("auto", NumpyBackend)])
+def test_the_backend_is_chosen_once_and_owns_the_stages(backend, kind, monkeypatch):
+    """The device is resolved once per converter (auto on a CPU machine: numpy); every stage is the backend's."""
+    import mono2stereo_conv.devices as devices
+
+    calls = []
+    resolve = devices.resolve_device
+    monkeypatch.setattr(devices, "resolve_device", lambda device: calls.append(device) or resolve("cpu"))
+    frames, maps = _clip(n=4)
+    conv = StereoConverter(build_config(overrides={"synthesis": {"backend": backend}, "temporal": {"window": 2}}),
+                           depth_source=ArrayDepthSource(maps))
+    outs = list(conv.convert(frames))
+    assert type(conv.backend) is kind and conv.backend.device == torch.device("cpu")
+    assert conv.uses_torch_path == (kind is TorchBackend) == conv.backend.on_device
+    assert calls == ["auto"]  # the config's default device, resolved once for all the stages
+    assert len(outs) == 4 and all(isinstance(o.right, np.ndarray) for o in outs)
+    stage = conv.backend.synthesis_stage(StereoConfig(), "fast")
+    assert type(stage).__name__ == ("TorchViewSynthesis" if kind is TorchBackend else "ViewSynthesis")
+
+
+def test_depth_sources_declare_what_they_accept_and_keep(tiny_stereovggt):
+    """The torch path reads declared DepthSource attributes, not probes: a file source takes numpy frames only;
+    StereoVGGT takes the upload and, on the torch backend, keeps its maps on the device."""
+    array = ArrayDepthSource([np.ones((4, 4), np.float32)])
+    assert (array.accepts_tensors, array.can_keep_on_device, array.keep_on_device, array.device) == (
+        False, False, False, None)
+    assert TorchBackend(torch.device("cpu")).prepare_source(array).keep_on_device is False
+    source = tiny_stereovggt()
+    assert source.accepts_tensors and source.can_keep_on_device and not source.keep_on_device
+    assert NumpyBackend(torch.device("cpu")).prepare_source(source).keep_on_device is False
+    assert TorchBackend(torch.device("cpu")).prepare_source(source).keep_on_device is True
 
 
 @pytest.fixture(scope="module")

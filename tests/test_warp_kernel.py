@@ -25,7 +25,7 @@ def _scene(h, w, seed):
 @pytest.mark.parametrize("rows", [24, 2 * warp_kernel.PARALLEL_MIN_ROWS + 3])  # one thread; blocks of rows
 def test_kernel_equals_torch_core(seed, threshold, rows):
     img, d = _scene(rows, 96, seed)
-    ref = warp._warp_core(torch.from_numpy(img)[None], torch.from_numpy(d)[None], threshold)
+    ref = warp.warp_core(torch.from_numpy(img)[None], torch.from_numpy(d)[None], threshold)
     got = warp_kernel.warp_rows(img, d, threshold)
     for r, g, name in zip(ref, got, ("warped", "holes", "warped disparity"), strict=True):
         assert np.array_equal(r.numpy()[0], g), name

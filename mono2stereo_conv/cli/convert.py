@@ -44,7 +44,7 @@ def _default(param: str):
     return getattr(holder, key)
 
 
-def _apply_preset(ctx: click.Context, _param, value: str | None) -> str | None:
+def apply_preset(ctx: click.Context, _param, value: str | None) -> str | None:
     """Eager: the preset's values become the defaults of the options that set them."""
     if value:
         try:
@@ -142,7 +142,7 @@ _OPTIONS = [
 @click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "output", required=True, type=click.Path(),
               help="Output file (.mkv/.mp4/.mov/.webm); a folder when there are several inputs or a folder input.")
-@click.option("--preset", is_eager=True, callback=_apply_preset,
+@click.option("--preset", is_eager=True, callback=apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
 @click.option("--recursive", "-r", is_flag=True, help="Scan input folders recursively (the tree is mirrored in OUT).")
@@ -160,7 +160,7 @@ _OPTIONS = [
 def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
             unit_frames, cpus_per_unit, **options):
     """Convert INPUTS (videos, images, folders) to stereo 3D video."""
-    cfg = _config(ctx, preset, options)
+    cfg = config_from_options(ctx, preset, options)
     items, scanned = collect_inputs(inputs, recursive)
     out = Path(output)
     many = len(items) > 1 or scanned
@@ -179,7 +179,7 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
     sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
 
 
-def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
+def config_from_options(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
     """Explicit flags (command line or environment) override the preset, which overrides the defaults."""
     explicit = {name: value for name, value in options.items()
                 if ctx.get_parameter_source(name) in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)}

@@ -8,7 +8,7 @@ import click
 
 from ..errors import M2SError
 from .common import run_reporting_errors
-from .convert import _apply_preset, _config, conversion_options
+from .convert import apply_preset, config_from_options, conversion_options
 
 
 @click.command()
@@ -16,7 +16,7 @@ from .convert import _apply_preset, _config, conversion_options
 @click.option("--at", "at", type=click.FloatRange(min=0), default=0.0, show_default=True,
               help="Time of the frame, in seconds (videos).")
 @click.option("-o", "--output", "output", required=True, type=click.Path(), help="The PNG to write.")
-@click.option("--preset", is_eager=True, callback=_apply_preset,
+@click.option("--preset", is_eager=True, callback=apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
 @click.pass_context
@@ -26,7 +26,7 @@ def preview(ctx: click.Context, input_path, at, output, preset, **options):
     out = Path(output)
     if out.suffix.lower() != ".png":
         raise click.UsageError(f"{out}: the preview is a PNG (use a .png name)")
-    cfg = _config(ctx, preset, options)
+    cfg = config_from_options(ctx, preset, options)
 
     def work():
         from ..preview import render_frame, save_png

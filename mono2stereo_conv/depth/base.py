@@ -21,6 +21,7 @@ import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 
@@ -38,12 +39,16 @@ class DisparityFrame:
         metric: True when ``disparity = f·B/z`` in output pixels (see module docstring).
         focal_px: the focal length used, in output pixels, when known.
         depth: optional (H, W) float32 depth z in scene units, when the source has one.
+        device_disparity: the same map as an (H, W) float32 torch tensor on the source's device, when the source
+            keeps its maps there (:attr:`DepthSource.keep_on_device`); the torch path reads it instead of
+            uploading ``disparity`` again. None otherwise.
     """
 
     disparity: np.ndarray
     metric: bool
     focal_px: float | None = None
     depth: np.ndarray | None = None
+    device_disparity: Any = None
 
     def __post_init__(self) -> None:
         d = self.disparity
@@ -67,6 +72,14 @@ class DepthSource(abc.ABC):
     name: str = "base"
     batch_size: int = 1
     metric: bool = False
+    #: the torch device the source computes on, or None (file and array sources)
+    device: Any = None
+    #: whether :meth:`predict` also takes the torch path's upload: a (B, H, W, 3) uint8 tensor on :attr:`device`
+    accepts_tensors: bool = False
+    #: whether the source can also return its maps on :attr:`device` (``DisparityFrame.device_disparity``)
+    can_keep_on_device: bool = False
+    #: whether it does so (set by the torch backend where :attr:`can_keep_on_device`)
+    keep_on_device: bool = False
 
     def load(self) -> None:  # noqa: B027 - optional hook
         """Resolve and load weights (if any). Raise WeightsError with an actionable message on failure."""

@@ -50,10 +50,8 @@ def _autocast_dtype(device: torch.device, dtype: torch.dtype | None) -> torch.dt
 
 @dataclass
 class DeviceDisparityFrame(DisparityFrame):
-    """A :class:`DisparityFrame` (numpy contract unchanged) that also keeps the same map on the model's device:
-    ``device_disparity`` (H, W) float32 tensor, read by the torch path instead of uploading ``disparity`` again."""
-
-    device_disparity: torch.Tensor | None = None
+    """A :class:`DisparityFrame` (numpy contract unchanged) whose ``device_disparity`` is set: the same map on the
+    model's device, (H, W) float32, read by the torch path instead of uploading ``disparity`` again."""
 
 
 class StereoVGGTSource(DepthSource):
@@ -85,6 +83,7 @@ class StereoVGGTSource(DepthSource):
     name = "stereovggt"
     metric = True
     accepts_tensors = True
+    can_keep_on_device = True
 
     def __init__(
         self,

@@ -47,7 +47,7 @@ FIT_METHODS = ("l1", "l2")
 GRAY_MODES = ("mono2stereo", "rgb")
 
 
-def _check_rgb_uint8(name: str, image: np.ndarray) -> None:
+def check_rgb_uint8(name: str, image: np.ndarray) -> None:
     if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(
             f"`{name}` must be an RGB uint8 numpy array of shape (H, W, 3), got "
@@ -58,7 +58,7 @@ def _check_rgb_uint8(name: str, image: np.ndarray) -> None:
 def _check_views(**images: np.ndarray) -> None:
     """Every image RGB uint8 (H, W, 3) and all of one shape; ValueError naming the offending argument."""
     for name, image in images.items():
-        _check_rgb_uint8(name, image)
+        check_rgb_uint8(name, image)
     _check_same_shape(**images)
 
 
@@ -116,11 +116,11 @@ def ssim(pred: np.ndarray, target: np.ndarray) -> float:
     _check_views(pred=pred, target=target)
     if min(pred.shape[:2]) < SSIM_WIN_SIZE:
         raise ValueError(f"SSIM needs images of at least {SSIM_WIN_SIZE}x{SSIM_WIN_SIZE} pixels, got {pred.shape[:2]}")
-    structural_similarity = _skimage_ssim()
+    structural_similarity = skimage_ssim()
     return float(structural_similarity(pred, target, win_size=SSIM_WIN_SIZE, channel_axis=2, data_range=255))
 
 
-def _skimage_ssim():
+def skimage_ssim():
     try:
         from skimage.metrics import structural_similarity
     except ImportError as exc:  # pragma: no cover - depends on the environment

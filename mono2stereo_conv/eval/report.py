@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from ..errors import OutputError
-from .metrics import _check_rgb_uint8, ordered_keys
+from .metrics import check_rgb_uint8, ordered_keys
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
@@ -221,7 +221,7 @@ def side_by_side(path: str | Path, panels: Sequence[tuple[str, np.ndarray]], *, 
         raise ValueError("`panels` must not be empty")
     tiles = []
     for caption, image in panels:
-        _check_rgb_uint8(f"panel {caption!r}", image)
+        check_rgb_uint8(f"panel {caption!r}", image)
         scale = min(1.0, max_width / image.shape[1])
         if scale < 1.0:
             image = cv2.resize(image, (max_width, int(round(image.shape[0] * scale))), interpolation=cv2.INTER_AREA)

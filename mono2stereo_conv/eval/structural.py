@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from .metrics import SSIM_WIN_SIZE, _check_rgb_uint8, _skimage_ssim, valid_disparity_mask
+from .metrics import SSIM_WIN_SIZE, check_rgb_uint8, skimage_ssim, valid_disparity_mask
 
 BOUNDARY_PERCENTILE = 75.0
 BOUNDARY_RADIUS = 3.0
@@ -109,7 +109,7 @@ def pca_ssim(
             to (H, W)).
         sign_invariant: choose per channel between the component and its negation, keeping the higher SSIM.
     """
-    _check_rgb_uint8("image", image)
+    check_rgb_uint8("image", image)
     if compare_at not in COMPARE_AT:
         raise ValueError(f"`compare_at` must be one of {COMPARE_AT}, got {compare_at!r}")
     pca = pca_rgb(tokens)
@@ -124,7 +124,7 @@ def pca_ssim(
             f"PCA-SSIM needs at least {SSIM_WIN_SIZE}x{SSIM_WIN_SIZE} cells, got {reference.shape[:2]}; "
             "use compare_at='image'"
         )
-    structural_similarity = _skimage_ssim()
+    structural_similarity = skimage_ssim()
 
     def channel_ssim(a: np.ndarray, b: np.ndarray) -> float:
         return float(structural_similarity(a, b, win_size=SSIM_WIN_SIZE, data_range=255))

@@ -11,11 +11,13 @@ two-stream: two), of the views' dtype.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import pkgutil
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -58,6 +60,14 @@ class Layout:
     def pack(self, left: np.ndarray, right: np.ndarray, *, anaglyph_method: str = "dubois") -> list[np.ndarray]:
         """The picture(s) to encode, one per stream."""
         raise NotImplementedError
+
+    #: whether :meth:`pack_tensors` packs on the device (else the torch path packs with :meth:`pack` on the host)
+    packs_tensors: ClassVar[bool] = False
+
+    def pack_tensors(self, left, right, *, anaglyph_method: str = "dubois") -> list:
+        """:meth:`pack` of (H, W, 3) uint8 torch tensors on their device, equal to it within one level; a list of
+        tensors, one per stream. Only where :attr:`packs_tensors` (torch is imported by the layout, when called)."""
+        raise ValueError(f"layout {self.name!r} has no torch packing (Layout.packs_tensors)")
 
     def sample_aspect(self, source_sar: Fraction | None) -> Fraction | None:
         """Sample (pixel) aspect ratio of the encoded picture(s), so that each eye, unpacked as the layout
@@ -130,6 +140,31 @@ def pack(left: np.ndarray, right: np.ndarray, layout: str, anaglyph_method: str 
 def packed_size(width: int, height: int, layout: str) -> tuple[int, int]:
     """(width, height) of the packed frame for an eye of ``width`` x ``height`` (two-stream: one eye)."""
     return get(layout).packed_size(width, height)
+
+
+@functools.lru_cache(maxsize=32)
+def _area_weights(size_in: int, size_out: int, device):
+    """(size_out, size_in) float32 torch matrix of OpenCV's INTER_AREA: each output pixel averages the input pixels
+    its footprint [i·s, (i+1)·s) covers, weighted by the covered fraction (s = size_in / size_out)."""
+    import torch
+
+    scale = size_in / size_out
+    start = torch.arange(size_out, dtype=torch.float64) * scale
+    end = start + scale
+    cols = torch.arange(size_in, dtype=torch.float64)
+    overlap = (torch.minimum(end[:, None], cols[None, :] + 1) - torch.maximum(start[:, None], cols[None, :])).clamp_(0)
+    return (overlap / overlap.sum(dim=1, keepdim=True)).to(torch.float32).to(device)
+
+
+def half_size_tensor(image, axis: int):
+    """:func:`half_size` of an (H, W, 3) uint8 torch tensor on its device (area-averaged, as INTER_AREA)."""
+    import torch
+
+    size_in = image.shape[axis]
+    weights = _area_weights(size_in, max(1, size_in // 2), image.device)
+    x = image.to(torch.float32)
+    out = torch.einsum("oi,iwc->owc", weights, x) if axis == 0 else torch.einsum("oi,hic->hoc", weights, x)
+    return out.round_().clamp_(0, 255).to(torch.uint8)
 
 
 def half_size(img: np.ndarray, axis: int) -> np.ndarray:

@@ -72,10 +72,49 @@ def anaglyph(left: np.ndarray, right: np.ndarray, method: str = "dubois") -> np.
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _tensor_constants(device) -> dict:
+    import torch
+
+    return {"lut": torch.from_numpy(_srgb_to_linear_lut()).to(device),
+            "left": torch.from_numpy(DUBOIS_LEFT).to(device), "right": torch.from_numpy(DUBOIS_RIGHT).to(device),
+            "luma": torch.from_numpy(_LUMA).to(device)}
+
+
+def anaglyph_tensor(left, right, method: str = "dubois"):
+    """:func:`anaglyph` of (H, W, 3) uint8 torch tensors on their device (dubois in linear light)."""
+    import torch
+
+    k = _tensor_constants(left.device)
+    if method == "dubois":
+        x = (k["lut"][left.long()] @ k["left"].T + k["lut"][right.long()] @ k["right"].T).clamp(0.0, 1.0)
+        s = torch.where(x <= 0.0031308, 12.92 * x, 1.055 * torch.pow(x, 1 / 2.4) - 0.055)
+        return (s * 255.0).round_().clamp_(0, 255).to(torch.uint8)
+
+    def gray(img):
+        return (img.to(torch.float32) @ k["luma"]).round_().clamp_(0, 255).to(torch.uint8)
+
+    if method == "color":
+        red = left[..., 0]
+    elif method in ("half-color", "gray"):
+        red = gray(left)
+    else:
+        raise ValueError(f"`method` must be dubois, color, half-color or gray, got {method!r}")
+    if method == "gray":
+        g = gray(right)
+        return torch.stack([red, g, g], dim=-1)
+    return torch.stack([red, right[..., 1], right[..., 2]], dim=-1)
+
+
 @dataclass(frozen=True)
 class Anaglyph(Layout):
     def pack(self, left: np.ndarray, right: np.ndarray, *, anaglyph_method: str = "dubois") -> list[np.ndarray]:
         return [anaglyph(left, right, anaglyph_method)]
+
+    packs_tensors = True
+
+    def pack_tensors(self, left, right, *, anaglyph_method: str = "dubois") -> list:
+        return [anaglyph_tensor(left, right, anaglyph_method)]
 
 
 register(Anaglyph("anaglyph", "red-cyan anaglyph for 3D glasses", mkv_stereo_mode="anaglyph_cyan_red",

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import Layout, half_size, register
+from . import Layout, half_size, half_size_tensor, register
 
 
 @dataclass(frozen=True)
@@ -26,6 +26,14 @@ class Stacked(Layout):
     def pack(self, left: np.ndarray, right: np.ndarray, *, anaglyph_method: str = "dubois") -> list[np.ndarray]:
         eyes = [half_size(left, self.axis), half_size(right, self.axis)] if self.half else [left, right]
         return [np.concatenate(eyes, axis=self.axis)]
+
+    packs_tensors = True
+
+    def pack_tensors(self, left, right, *, anaglyph_method: str = "dubois") -> list:
+        import torch
+
+        eyes = [half_size_tensor(left, self.axis), half_size_tensor(right, self.axis)] if self.half else [left, right]
+        return [torch.cat(eyes, dim=self.axis)]
 
 
 register(Stacked("sbs-full", "left | right, each eye at full resolution", mkv_stereo_mode="left_right",

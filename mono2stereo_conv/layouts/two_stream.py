@@ -15,6 +15,11 @@ class TwoStream(Layout):
     def pack(self, left: np.ndarray, right: np.ndarray, *, anaglyph_method: str = "dubois") -> list[np.ndarray]:
         return [left, right]
 
+    packs_tensors = True
+
+    def pack_tensors(self, left, right, *, anaglyph_method: str = "dubois") -> list:
+        return [left, right]
+
     def output_paths(self, dst: Path, container: str) -> list[Path]:
         if container == "matroska":
             return [dst]

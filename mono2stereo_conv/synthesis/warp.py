@@ -118,7 +118,7 @@ def snap_depth_edges(disparity: torch.Tensor, edge_threshold: float, radius: int
     return torch.where(ramp, snapped, disparity)
 
 
-def _warp_core(image: torch.Tensor, disparity: torch.Tensor, edge_threshold: float
+def warp_core(image: torch.Tensor, disparity: torch.Tensor, edge_threshold: float
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Warp (B,H,W,C) by (B,H,W) float32. Returns warped (B,H,W,C) float32, holes (B,H,W), warped disparity.
 
@@ -193,7 +193,7 @@ def _warp_rows(image: torch.Tensor, disparity: torch.Tensor, edge_threshold: flo
     """Rows are independent: on CPU warp blocks of about CPU_BLOCK_PIXELS pixels (cache-sized), else all at once."""
     batch, height, width, channels = image.shape
     if image.device.type == "cpu" and warp_kernel.AVAILABLE and USE_CPU_KERNEL:
-        # the compiled row kernel computes the same as _warp_core, bit for bit, at a third of its CPU cost
+        # the compiled row kernel computes the same as warp_core, bit for bit, at a third of its CPU cost
         img_np = image.reshape(batch * height, width, channels).numpy()
         if img_np.dtype not in (np.uint8, np.uint16):
             img_np = np.ascontiguousarray(img_np, dtype=np.float32)
@@ -205,11 +205,11 @@ def _warp_rows(image: torch.Tensor, disparity: torch.Tensor, edge_threshold: flo
     if image.dtype == torch.uint16:  # torch's uint16 has few CPU ops: the torch code interpolates in float32
         image = image.to(torch.float32)
     if image.device.type != "cpu" or batch * height * width <= 2 * CPU_BLOCK_PIXELS:
-        return _warp_core(image, disparity, edge_threshold)
+        return warp_core(image, disparity, edge_threshold)
     rows_per_block = max(1, CPU_BLOCK_PIXELS // width)
     flat_image = image.reshape(1, batch * height, width, channels)
     flat_disparity = disparity.reshape(1, batch * height, width)
-    parts = [_warp_core(flat_image[:, start:start + rows_per_block], flat_disparity[:, start:start + rows_per_block],
+    parts = [warp_core(flat_image[:, start:start + rows_per_block], flat_disparity[:, start:start + rows_per_block],
                         edge_threshold) for start in range(0, batch * height, rows_per_block)]
     return tuple(torch.cat([part[index] for part in parts], dim=1).view(
         (batch, height, width, channels) if index == 0 else (batch, height, width)) for index in range(3))

@@ -1,6 +1,6 @@
 """Compiled CPU kernel of the forward warp (numba), one pass per row.
 
-It computes exactly what :func:`mono2stereo_conv.synthesis.warp._warp_core` computes with torch tensor
+It computes exactly what :func:`mono2stereo_conv.synthesis.warp.warp_core` computes with torch tensor
 operations - piecewise-linear row surfaces, the float32 source-column z-buffer (``amax``), the same winner
 decoding - but in one loop over each row instead of a dozen full-frame tensor passes, so a 1080p frame costs
 tens of milliseconds of one core instead of a few hundred. Every float32 operation is done in the same order
@@ -166,7 +166,7 @@ def warp_rows(image: np.ndarray, disparity: np.ndarray, edge_threshold: float, *
     """Warp (R, W, C) rows (uint8, uint16 or float32) by (R, W) float32 disparity.
 
     Returns ``(warped (R, W, C), holes (R, W) bool, warped_disparity (R, W) float32)`` - the same contract as
-    the torch ``_warp_core`` with the batch and height flattened into rows. ``warped`` is float32, or, with
+    the torch ``warp_core`` with the batch and height flattened into rows. ``warped`` is float32, or, with
     ``uint8_output`` (the name of the 8-bit case; it means "integer output") and a uint8 or uint16 image,
     already rounded (half to even) and clamped to the image's dtype (0..255 or 0..65535) as the public
     ``forward_warp`` would do (saving a float copy of the frame). numba compiles one kernel per image dtype.

@@ -29,7 +29,7 @@ from ..stages.depth import DepthStage
 from ..stages.mapping import DisparityMapping
 from ..synthesis import symmetric_views
 from ..synthesis.strength import ComfortMap, ScaleStats, StereoMapper
-from ..synthesis.warp import DEFAULT_EDGE_THRESHOLD, DEFAULT_SNAP_RADIUS, _warp_core, snap_depth_edges
+from ..synthesis.warp import DEFAULT_EDGE_THRESHOLD, DEFAULT_SNAP_RADIUS, warp_core, snap_depth_edges
 from .fast_fill import fast_fill_batch
 
 
@@ -63,16 +63,15 @@ class DeviceStereoFrame:
 class DeviceDepthStage(DepthStage):
     """Batches of ``source.batch_size`` frames: uploaded once to ``device``, predicted, passed on as DeviceFrames.
 
-    A source with ``accepts_tensors = True`` on the same device gets the uploaded (B, H, W, 3) uint8 batch itself;
+    A source with ``DepthSource.accepts_tensors`` on the same device gets the uploaded (B, H, W, 3) uint8 batch itself;
     any other source gets the numpy frames, as in :class:`~mono2stereo_conv.stages.DepthStage`.
     """
 
     def __init__(self, source: DepthSource, device: torch.device):
         super().__init__(source)
         self.device = torch.device(device)
-        source_device = getattr(source, "device", None)
-        self.share_upload = bool(getattr(source, "accepts_tensors", False)) and source_device is not None \
-            and torch.device(source_device) == self.device
+        self.share_upload = source.accepts_tensors and source.device is not None \
+            and torch.device(source.device) == self.device
 
     def _upload(self, batch: list[Frame]) -> torch.Tensor:
         host = torch.from_numpy(np.stack([f.rgb for f in batch]))
@@ -107,9 +106,9 @@ class TorchDisparityMapping(DisparityMapping):
     """:class:`~mono2stereo_conv.stages.DisparityMapping` on the device: records carry (H, W) float32 tensors.
 
     The comfort model and its rate limits (and so the resume state) are the numpy stage's; only the per-pixel
-    map runs on ``device``. The source's map is taken from ``raw.device_disparity`` when the source left it on
-    the device, otherwise the (small, model-resolution) numpy map is uploaded; the bilinear resize (half-pixel
-    centres, as OpenCV's INTER_LINEAR) runs on the device too.
+    map runs on ``device``. The source's map is taken from ``DisparityFrame.device_disparity`` when the source
+    left it on the device, otherwise the (small, model-resolution) numpy map is uploaded; the bilinear resize
+    (half-pixel centres, as OpenCV's INTER_LINEAR) runs on the device too.
     """
 
     def __init__(self, stereo: StereoConfig, frame_size: tuple[int, int], device: torch.device,
@@ -118,7 +117,7 @@ class TorchDisparityMapping(DisparityMapping):
         self.device = torch.device(device)
 
     def map(self, rec: StatsRecord) -> torch.Tensor:
-        raw = getattr(rec.raw, "device_disparity", None)
+        raw = rec.raw.device_disparity
         if raw is None or raw.device != self.device:
             raw = torch.from_numpy(rec.raw.disparity).to(self.device)
         raw = raw.to(torch.float32)
@@ -133,7 +132,7 @@ def warp_batch(images: torch.Tensor, disparity: torch.Tensor, *, edge_threshold:
     """``forward_warp(..., return_depth_order=True)`` of a (B, H, W, 3) uint8 batch by (B, H, W) float32, through
     the torch warp core on every device (the CPU's numba kernel computes the same bits)."""
     disparity = snap_depth_edges(disparity, float(edge_threshold), int(snap_radius))
-    warped, holes, depth = _warp_core(images, disparity, float(edge_threshold))
+    warped, holes, depth = warp_core(images, disparity, float(edge_threshold))
     return warped.round_().clamp_(0, 255).to(torch.uint8), holes, depth
 
 
@@ -232,7 +231,7 @@ def _interleave(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def _device_rgb(frame: Frame, device: torch.device) -> torch.Tensor:
-    rgb = getattr(frame, "device_rgb", None)
+    rgb = frame.device_rgb if isinstance(frame, DeviceFrame) and frame.device_rgb is not None else None
     if rgb is None:
         rgb = torch.from_numpy(frame.rgb)
     return rgb.to(device)
