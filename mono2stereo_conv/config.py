@@ -395,39 +395,35 @@ class ConvertConfig:
         return merge(cls(), data)
 
 
-_SECTIONS = {f.name: f for f in dataclasses.fields(ConvertConfig)}
-
-
-def merge(base: ConvertConfig, overrides: dict[str, Any], *, origin: str = "overrides") -> ConvertConfig:
-    """Return ``base`` with ``overrides`` ({section: {key: value}} or top-level keys) applied.
+def merge(base, overrides: dict[str, Any], *, origin: str = "overrides", _prefix: str = ""):
+    """Return ``base`` (a dataclass: a :class:`ConvertConfig`, or a pipeline spec's model config) with the values of
+    ``overrides`` replaced: a nested table updates the nested dataclass, a list becomes a tuple. The one override
+    function of presets, API/CLI overrides and pipeline specs.
 
     Raises:
-        ConfigError: on an unknown section or key, naming it and where it came from.
+        ConfigError: on an unknown key or a non-table for a section, naming it and where it came from.
     """
     if not isinstance(overrides, dict):
         raise ConfigError(f"{origin}: expected a table of settings, got {type(overrides).__name__}")
+    known = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ConfigError(f"{origin}: unknown key(s) {', '.join(_prefix + k for k in unknown)} "
+                          f"(known: {', '.join(sorted(known))})")
     changes: dict[str, Any] = {}
     for name, value in overrides.items():
-        if name not in _SECTIONS:
-            raise ConfigError(f"{origin}: unknown setting {name!r} (known: {', '.join(_SECTIONS)})")
         current = getattr(base, name)
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
-                raise ConfigError(f"{origin}: [{name}] must be a table, got {value!r}")
-            known = {f.name for f in dataclasses.fields(current)}
-            unknown = sorted(set(value) - known)
-            if unknown:
-                raise ConfigError(
-                    f"{origin}: unknown key(s) {', '.join(f'{name}.{k}' for k in unknown)} "
-                    f"(known: {', '.join(sorted(known))})"
-                )
-            try:
-                changes[name] = dataclasses.replace(current, **value)
-            except TypeError as exc:  # wrong type of value caught by a dataclass check
-                raise ConfigError(f"{origin}: {exc}") from None
-        else:
-            changes[name] = value
-    return dataclasses.replace(base, **changes)
+                raise ConfigError(f"{origin}: [{_prefix}{name}] must be a table, got {value!r}")
+            value = merge(current, value, origin=origin, _prefix=f"{_prefix}{name}.")
+        elif isinstance(value, list):
+            value = tuple(value)
+        changes[name] = value
+    try:
+        return dataclasses.replace(base, **changes)
+    except TypeError as exc:  # wrong type of value caught by a dataclass check
+        raise ConfigError(f"{origin}: {exc}") from None
 
 
 # --- presets ---------------------------------------------------------------------------------------------
@@ -450,25 +446,33 @@ def list_presets() -> list[str]:
     return sorted(p.name[:-5] for p in data_dir("presets").iterdir() if p.name.endswith(".toml"))
 
 
-def load_preset(name_or_path: str) -> dict[str, Any]:
-    """Read a preset by name (shipped) or by path to a .toml file; returns its raw table."""
-    candidate = Path(name_or_path)
-    if name_or_path.endswith(".toml") and candidate.is_file():
-        text = candidate.read_text(encoding="utf-8")
-        origin = str(candidate)
+def read_toml(kind: str, name_or_path: str | Path) -> tuple[dict[str, Any], str, str | None]:
+    """The one reader of presets and pipeline specs: a shipped file of ``kind`` (``"presets"``, ``"pipelines"``)
+    by name, or a ``.toml`` file by path. Returns the table, its origin for messages (``preset 'name'`` or the
+    path) and the name it was asked by (None for a path).
+
+    Raises:
+        ConfigError: an unknown name (listing the shipped ones) or invalid TOML.
+    """
+    candidate, what = Path(name_or_path), kind[:-1]
+    if str(name_or_path).endswith(".toml") and candidate.is_file():
+        text, origin, expected = candidate.read_text(encoding="utf-8"), str(candidate), None
     else:
-        res = data_dir("presets").joinpath(f"{name_or_path}.toml")
+        res = data_dir(kind).joinpath(f"{name_or_path}.toml")
         if not res.is_file():
-            raise ConfigError(
-                f"unknown preset {name_or_path!r}; shipped presets: {', '.join(list_presets())} "
-                "(or give the path of a .toml file)"
-            )
-        text = res.read_text(encoding="utf-8")
-        origin = f"preset {name_or_path!r}"
+            shipped = sorted(p.name[:-5] for p in data_dir(kind).iterdir() if p.name.endswith(".toml"))
+            raise ConfigError(f"unknown {what} {str(name_or_path)!r}; shipped {kind}: {', '.join(shipped)} "
+                              "(or give the path of a .toml file)")
+        text, origin, expected = res.read_text(encoding="utf-8"), f"{what} {str(name_or_path)!r}", str(name_or_path)
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), origin, expected
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+
+
+def load_preset(name_or_path: str) -> dict[str, Any]:
+    """Read a preset by name (shipped) or by path to a .toml file; returns its raw table."""
+    data, _, _ = read_toml("presets", name_or_path)
     data.pop("description", None)
     return data
 

@@ -4,18 +4,17 @@ The shipped specs live in ``pipelines/*.toml`` (inside the package as ``mono2ste
 ``importlib.resources``); ``DepthConfig.pipeline`` names one (``m2s convert --depth-source stereovggt`` plus
 ``[depth] pipeline = "<name>"`` in a preset or ``--pipeline <name>``), or gives the path of a ``.toml`` file.
 
-Format (every table optional except ``[weights]``; unknown keys are errors)::
+Format (every table optional except ``[weights]``, which a spec may inherit; unknown keys are errors)::
 
     name = "stereovggt"                       # must equal the file name
     description = "..."
-    paper = "Tab. neck-abl No.5; Tab. dino-weight No.5 (Ours)"
+    paper = "Tab. neck-abl No.5 (MDE neck, FA, alpha = 0.2)"   # checked against the values (test_pipeline_specs)
+    base = "stereovggt"                       # optional: inherit every table of this spec (a shipped name, or a
+                                              #   .toml path relative to this file) and state only the difference
 
     [components]                              # what is assembled (validated names)
     encoder = "dinov2_vitl14_reg"             # merged DINO architecture: dinov2_vitl14_reg (VGGT's, 4 registers,
                                               #   antialiased size-based pos-embed resampling) | dinov2_vitl14 (MoGe's)
-    mde = "moge2"                             # output projections + neck from the MoGe-2 checkpoint
-    aggregator = "vggt"                       # frame / global attention blocks from the VGGT checkpoint
-    depth_head = "vggt_dpt"
     camera = "vggt_camera_head"               # vggt_camera_head | fixed_fov
 
     [weights]                                 # keys of mono2stereo_conv.weights.REGISTRY
@@ -43,6 +42,9 @@ Format (every table optional except ``[weights]``; unknown keys are errors)::
 
 The shipped specs leave ``[architecture]`` out: they describe the released checkpoints. A spec for other
 checkpoints (a smaller encoder, or the small files of the test suite) states every dimension that differs.
+With ``base``, tables merge key by key (nested tables too); ``name``, ``description`` and ``paper`` are the spec's
+own. Files are read by :func:`mono2stereo_conv.config.read_toml` and tables applied by
+:func:`mono2stereo_conv.config.merge`, as presets are.
 """
 
 from __future__ import annotations
@@ -52,8 +54,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
+from .config import merge, read_toml
 from .errors import ConfigError
 
 __all__ = ["COMPONENTS", "PipelineSpec", "list_pipelines", "load_pipeline", "pipeline_dir"]
@@ -61,14 +62,13 @@ __all__ = ["COMPONENTS", "PipelineSpec", "list_pipelines", "load_pipeline", "pip
 #: Allowed component names.
 COMPONENTS: dict[str, tuple[str, ...]] = {
     "encoder": ("dinov2_vitl14_reg", "dinov2_vitl14"),
-    "mde": ("moge2",),
-    "aggregator": ("vggt",),
-    "depth_head": ("vggt_dpt",),
     "camera": ("vggt_camera_head", "fixed_fov"),
 }
-_DEFAULT_COMPONENTS = {"encoder": "dinov2_vitl14_reg", "mde": "moge2", "aggregator": "vggt", "depth_head": "vggt_dpt",
-                       "camera": "vggt_camera_head"}
-_TOP_KEYS = {"name", "description", "paper", "components", "weights", "merge", "neck", "model", "architecture"}
+_DEFAULT_COMPONENTS = {"encoder": "dinov2_vitl14_reg", "camera": "vggt_camera_head"}
+_OWN_KEYS = ("name", "description", "paper")  # never inherited from a base
+_TABLES = ("components", "weights", "merge", "neck", "model", "architecture")
+_TOP_KEYS = {*_OWN_KEYS, "base", *_TABLES}
+_MAX_BASES = 8  # a longer chain of bases is a cycle
 _WEIGHT_ROLES = ("vggt", "moge")
 _MODEL_KEYS = {"fixed_fov_x_deg", "fov_clamp_deg", "input_rule"}
 #: ``[architecture]`` may set these StereoVGGTConfig fields (the rest come from the pipeline's own tables).
@@ -143,7 +143,7 @@ class PipelineSpec:
         from .models.stereovggt import StereoVGGTConfig
 
         if base is None:
-            base = _override(StereoVGGTConfig(), self.architecture, f"pipeline {self.name!r} [architecture]")
+            base = merge(StereoVGGTConfig(), self.architecture, origin=f"pipeline {self.name!r} [architecture]")
         if self.components["encoder"] == "dinov2_vitl14":
             moge_like = DinoV2Config.vitl14()
             dino = replace(base.dino, num_register_tokens=0, interpolate_antialias=moge_like.interpolate_antialias,
@@ -170,21 +170,29 @@ class PipelineSpec:
         return dataclasses.asdict(self)
 
 
-def _override(config, table: dict[str, Any], origin: str):
-    """``config`` (a dataclass) with the fields of ``table`` replaced; nested tables update nested dataclasses and
-    lists become tuples. Unknown fields are ConfigErrors naming them."""
-    names = {f.name for f in dataclasses.fields(config)}
-    changes: dict[str, Any] = {}
-    for key, value in table.items():
-        if key not in names:
-            raise ConfigError(f"{origin}: unknown field {key!r} (known: {', '.join(sorted(names))})")
-        current = getattr(config, key)
-        if dataclasses.is_dataclass(current) and isinstance(value, dict):
-            value = _override(current, value, f"{origin}.{key}")
-        elif isinstance(value, list):
-            value = tuple(value)
-        changes[key] = value
-    return replace(config, **changes)
+def _merge_tables(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
+    """``base`` updated key by key with ``child``; nested tables merge the same way."""
+    out = dict(base)
+    for key, value in child.items():
+        out[key] = _merge_tables(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) \
+            else value
+    return out
+
+
+def _inherit(data: dict[str, Any], origin: str, folder: Path | None, depth: int = 0) -> dict[str, Any]:
+    """The spec's table with its ``base`` chain resolved: the base's tables, then the spec's own on top."""
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{origin}: `base` must be the name of a shipped pipeline or the path of a .toml file")
+    if depth >= _MAX_BASES:
+        raise ConfigError(f"{origin}: `base` chain longer than {_MAX_BASES} (a cycle?)")
+    where = Path(base) if folder is None or Path(base).is_absolute() else folder / base
+    parent, parent_origin, _ = read_toml("pipelines", str(where) if base.endswith(".toml") else base)
+    parent = _inherit(parent, parent_origin, where.parent if base.endswith(".toml") else None, depth + 1)
+    tables = {key: value for key, value in parent.items() if key not in _OWN_KEYS}
+    return _merge_tables(tables, data)
 
 
 def _validate(data: dict[str, Any], origin: str, expected_name: str | None) -> PipelineSpec:
@@ -198,7 +206,7 @@ def _validate(data: dict[str, Any], origin: str, expected_name: str | None) -> P
         raise ConfigError(f"{origin}: `name` must be a non-empty string")
     if expected_name is not None and name != expected_name:
         raise ConfigError(f"{origin}: `name` is {name!r} but the file is {expected_name!r}.toml")
-    for table in ("components", "weights", "merge", "neck", "model", "architecture"):
+    for table in _TABLES:
         if not isinstance(data.get(table, {}), dict):
             raise ConfigError(f"{origin}: [{table}] must be a table")
     components = dict(_DEFAULT_COMPONENTS) | dict(data.get("components", {}))
@@ -260,17 +268,6 @@ def load_pipeline(name_or_path: str | Path) -> PipelineSpec:
     Raises:
         ConfigError: unknown name (lists the shipped ones), invalid TOML, or an invalid field (named).
     """
-    candidate = Path(name_or_path)
-    if str(name_or_path).endswith(".toml") and candidate.is_file():
-        text, origin, expected = candidate.read_text(encoding="utf-8"), str(candidate), None
-    else:
-        res = pipeline_dir() / f"{name_or_path}.toml"
-        if not res.is_file():
-            raise ConfigError(f"unknown pipeline {str(name_or_path)!r}; shipped pipelines: "
-                              f"{', '.join(list_pipelines())} (or give the path of a .toml file)")
-        text, origin, expected = res.read_text(encoding="utf-8"), f"pipeline {name_or_path!r}", str(name_or_path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
-    return _validate(data, origin, expected)
+    data, origin, expected = read_toml("pipelines", name_or_path)
+    folder = Path(name_or_path).parent if expected is None else None
+    return _validate(_inherit(data, origin, folder), origin, expected)

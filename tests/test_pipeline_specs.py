@@ -94,7 +94,7 @@ def test_new_ablation_rows():
         (('vggt = "vggt-1b"', 'vggt = "no-such-key"'), "registry"),
         (('mode = "emwm"', 'mode = "fixed"'), "lambda_vggt"),
         (('name = "stereovggt"', 'name = "stereovggt"\ncolour = "red"'), "colour"),
-        (('alpha = 0.2', 'alpha = "big"'), "alpha"),
+        (('\nalpha = 0.2', '\nalpha = "big"'), "alpha"),  # the [neck] line (the paper line names it too)
     ],
 )
 def test_invalid_specs_are_rejected(tmp_path, edit, message):
@@ -109,3 +109,85 @@ def test_invalid_specs_are_rejected(tmp_path, edit, message):
 def test_unknown_name_lists_the_shipped_ones():
     with pytest.raises(ConfigError, match="neck-5"):
         load_pipeline("no-such-pipeline")
+
+
+def _number(text: str) -> float:
+    return float(text)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_paper_line_states_the_specs_values(name):
+    """Every value the ``paper`` line names is the spec's: alpha, the fixed lambdas, the neck-ablation row's
+    branches, EMWM, and a claim to be the default (of the pipeline, or of alpha)."""
+    import re
+
+    from mono2stereo_conv.config import DepthConfig
+
+    spec = load_pipeline(name)
+    paper, neck, merge = spec.paper, spec.model_config().neck, spec.merge_config()
+    checked = 0
+    for value in re.findall(r"alpha = (-?\d+(?:\.\d+)?)", paper):
+        assert neck.alpha == _number(value), paper
+        checked += 1
+    for lv, lm in re.findall(r"row (\d\.\d)/(\d\.\d)", paper) + re.findall(r"lambda = \((\d), (\d)\)", paper):
+        assert merge.mode == "fixed" and merge.lambda_vggt == _number(lv), paper
+        assert merge.token()["lambda_mde"] == pytest.approx(_number(lm)), paper
+        checked += 1
+    for number, branches in re.findall(r"neck-abl No\.(\d) \(([^)]*)\)", paper):
+        parts = {part.strip() for part in branches.split(",")}
+        attention = next((p for p in parts if p in ("GA + FA", "GA", "FA")), "")
+        assert neck.mde_neck == ("MDE neck" in parts), paper
+        assert (neck.global_attention, neck.frame_attention) == ("GA" in attention, "FA" in attention), paper
+        assert neck == NECK_ABLATIONS[int(number)], paper
+        checked += 1
+    if re.search(r"\bneck No\.(\d)", paper):
+        assert neck == NECK_ABLATIONS[int(re.search(r"\bneck No\.(\d)", paper).group(1))], paper
+        checked += 1
+    if "w/o MDE Neck" in paper:
+        assert not neck.mde_neck
+    if "EMWM" in paper:
+        assert merge.mode == "emwm", paper
+    if "(the default)" in paper:  # this is the default pipeline
+        assert name == DepthConfig().pipeline, paper
+    for value in re.findall(r"default alpha \((-?\d+(?:\.\d+)?)\)", paper):
+        assert load_pipeline(DepthConfig().pipeline).model_config().neck.alpha == _number(value), paper
+        assert "is the default" not in paper
+    assert checked, f"{name}: the paper line names no value to check: {paper!r}"
+
+
+def test_specs_inherit_and_state_only_their_difference():
+    """Every shipped variant names a base and restates none of its base's values."""
+    import tomllib
+
+    for name in sorted(EXPECTED - {"stereovggt"}):
+        own = tomllib.loads((pipeline_dir() / f"{name}.toml").read_text())
+        base = load_pipeline(own["base"])
+        for table, values in own.items():
+            if isinstance(values, dict):
+                inherited = getattr(base, table)
+                same = [k for k, v in values.items() if k in inherited and inherited[k] == v]
+                assert not same, f"{name} [{table}] restates {same} of {own['base']}"
+
+
+def test_base_by_path_chains_and_errors(tmp_path):
+    (tmp_path / "parent.toml").write_text('name = "parent"\ndescription = "p"\nbase = "neck-3"\n[neck]\nalpha = 0.7\n')
+    (tmp_path / "child.toml").write_text('name = "child"\nbase = "parent.toml"\npaper = "mine"\n[merge]\nmode = "fixed"\n'
+                                         'lambda_vggt = 0.5\n')
+    child = load_pipeline(str(tmp_path / "child.toml"))
+    assert child.neck_config() == replace(NECK_ABLATIONS[3], alpha=0.7)  # neck-3 under the parent's alpha
+    assert child.merge_config().lambda_vggt == 0.5 and child.weights == load_pipeline("stereovggt").weights
+    assert child.paper == "mine" and child.description == ""  # name, description, paper are never inherited
+    (tmp_path / "loop.toml").write_text('name = "loop"\nbase = "loop.toml"\n')
+    with pytest.raises(ConfigError, match="cycle"):
+        load_pipeline(str(tmp_path / "loop.toml"))
+    (tmp_path / "orphan.toml").write_text('name = "orphan"\nbase = "no-such-spec"\n')
+    with pytest.raises(ConfigError, match="unknown pipeline 'no-such-spec'"):
+        load_pipeline(str(tmp_path / "orphan.toml"))
+
+
+@pytest.mark.parametrize("role", ["mde", "aggregator", "depth_head"])
+def test_component_roles_with_one_possible_value_are_gone(tmp_path, role):
+    path = tmp_path / "old.toml"
+    path.write_text(f'name = "old"\nbase = "stereovggt"\n[components]\n{role} = "x"\n')
+    with pytest.raises(ConfigError, match=f"unknown component '{role}'"):
+        load_pipeline(str(path))

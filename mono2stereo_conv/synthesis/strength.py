@@ -170,23 +170,32 @@ class StereoMapper:
         if not (np.isfinite(stats.scale) and stats.scale > 0):
             raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
         plan = plan or self.comfort(stats, metric)
-        return self.map_tensor(torch.from_numpy(np.ascontiguousarray(raw)), stats, plan).numpy()
+        # one new array, then in-place passes
+        out = np.nan_to_num(raw.astype(np.float32), copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        return self._map_in_place(out, stats, plan, np.float32, lambda a, lo, hi: np.clip(a, lo, hi, out=a))
 
     def map_tensor(self, raw: torch.Tensor, stats: ScaleStats, plan: ComfortMap) -> torch.Tensor:
-        """The mapping itself, on any device (the one implementation: :meth:`__call__` is its numpy adapter):
-        (H, W) float raw disparity tensor -> (H, W) float32 pixel disparity tensor on the same device, float32
-        throughout; ``raw`` is not modified."""
-        if not (np.isfinite(stats.scale) and stats.scale > 0):
-            raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
+        """:meth:`__call__` on a (H, W) float raw disparity tensor on any device -> (H, W) float32 pixel disparity
+        tensor on the same device; ``raw`` is not modified."""
+        out = torch.nan_to_num(raw.to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0)  # a new tensor
 
-        def f32(value: float) -> torch.Tensor:
+        def scalar(value: float) -> torch.Tensor:
             return torch.tensor(np.float32(value), dtype=torch.float32, device=raw.device)
 
-        # one new tensor, then in-place passes
-        out = torch.nan_to_num(raw.to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0).clamp_min_(0.0)
-        out.div_(f32(stats.scale))
+        return self._map_in_place(out, stats, plan, scalar, lambda a, lo, hi: torch.clamp(a, lo, hi, out=a))
+
+    def _map_in_place(self, out, stats: ScaleStats, plan: ComfortMap, scalar, clip):
+        """The mapping's arithmetic, written once for both backends: ``out`` a float32 numpy array or torch tensor
+        of the finite raw map, changed in place and returned; ``scalar(v)`` a float32 scalar of its kind,
+        ``clip(a, lo, hi)`` clips ``a`` in place."""
+        if not (np.isfinite(stats.scale) and stats.scale > 0):
+            raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
+        out = clip(out, scalar(0.0), None)
+        out /= scalar(stats.scale)
         if plan.mode == "divergence":
-            out.sub_(f32(stats.low)).div_(f32(max(stats.high - stats.low, 1e-6))).clamp_(0.0, 1.0)
-        out.mul_(f32(self.shape_scale(plan.mode, stats) * plan.gain))
-        out.sub_(f32(plan.shift_px))
-        return out.clamp_(min=f32(-plan.behind_px), max=f32(plan.front_px))
+            out -= scalar(stats.low)
+            out /= scalar(max(stats.high - stats.low, 1e-6))
+            out = clip(out, scalar(0.0), scalar(1.0))
+        out *= scalar(self.shape_scale(plan.mode, stats) * plan.gain)
+        out -= scalar(plan.shift_px)
+        return clip(out, scalar(-plan.behind_px), scalar(plan.front_px))
