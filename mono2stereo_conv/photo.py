@@ -195,8 +195,7 @@ class PhotoBatch:
     def _write(self, jobs: list[PhotoJob], out) -> None:
         i = out.index
         job, (meta, notes, started) = jobs[i], self._meta.pop(i)
-        if self.converter.uses_torch_path:
-            out = out.to_numpy()
+        out = self.converter.backend.to_host(out)
         o = self.cfg.output
         try:
             if job.fmt == "mpo":

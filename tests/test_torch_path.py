@@ -8,6 +8,7 @@ import torch
 from skimage import data
 
 from mono2stereo_conv import StereoConverter, build_config
+from mono2stereo_conv.backend import NumpyBackend, TorchBackend
 from mono2stereo_conv.config import StereoConfig
 from mono2stereo_conv.depth.file_source import ArrayDepthSource
 from mono2stereo_conv.layouts import get as get_layout
@@ -66,7 +67,7 @@ def test_warp_and_fast_fill_equal_numpy(scene, reads, motorcycle):
     kwargs = _reads(reads, image, disparity)
     filled = fast_fill(warped, holes, depth, **kwargs)
     t_filled = fast_fill_batch(*_t(warped, holes, depth), **_t_reads(kwargs))[0].numpy()
-    assert np.abs(t_filled.astype(int) - filled).max() <= 1
+    np.testing.assert_array_equal(t_filled, filled)  # the numpy fill is an exact copy
     assert (t_filled != warped)[holes].any()  # the holes were filled, not left black
     if scene == "synthetic" and reads == "disparity":
         return  # one flat background behind a square: the disparity reads the columns the left view alone gives
@@ -100,7 +101,7 @@ def test_fast_fill_options_equal_numpy(options, reads, motorcycle):
     kwargs = _reads(reads, *motorcycle)
     expected = fast_fill(warped, holes, depth, **kwargs, **options)
     got = fast_fill_batch(*_t(warped, holes, depth), **_t_reads(kwargs), **options)[0].numpy()
-    assert np.abs(got.astype(int) - expected).max() <= 1
+    np.testing.assert_array_equal(got, expected)
 
 
 def test_fast_fill_batch_keeps_frames_apart_and_inpaints_empty_rows():
@@ -119,7 +120,7 @@ def test_fast_fill_batch_keeps_frames_apart_and_inpaints_empty_rows():
         for i in range(3):
             expected = fast_fill(warped[i], holes[i], depth[i], **{k: None if v is None else v[i]
                                                                    for k, v in kwargs.items()})
-            assert np.abs(got[i].astype(int) - expected).max() <= 1
+            np.testing.assert_array_equal(got[i], expected)
         assert got[1, 5].any()
 
 
@@ -132,7 +133,7 @@ def test_torch_fast_filler_equals_synthesize_view(scene, motorcycle):
     warped, t_holes, depth = warp_batch(left, t_disparity)
     got = batch_filler("fast")(left, t_disparity, warped, t_holes, depth, [False])[0].numpy()
     assert holes.mean() > 0.01
-    assert np.abs(got.astype(int) - expected).max() <= 1
+    np.testing.assert_array_equal(got, expected)
 
 
 def test_fast_fill_batch_rejects_bad_input():
@@ -162,6 +163,11 @@ def test_mapping_equals_stereo_mapper(mode, motorcycle):
     got = map_disparity(torch.from_numpy(raw), stats, mapper, plan).numpy()
     assert expected.min() < 0 < expected.max()  # both sides of the convergence plane
     np.testing.assert_array_equal(got, expected)
+    # the one implementation against the module docstring's formula, in float64
+    n = np.maximum(raw.astype(np.float64), 0) / stats.scale
+    shape = n if mode == "prior" else np.clip((n - stats.low) / (stats.high - stats.low), 0, 1)
+    formula = np.clip(plan.gain * (mapper.shape_scale(mode, stats) * shape - plan.s0), -plan.behind_px, plan.front_px)
+    np.testing.assert_allclose(got, formula, rtol=1e-5, atol=1e-4)
 
 
 @pytest.mark.parametrize("layout", [n for n in layout_names() if torch_pack.can_pack(get_layout(n))])
@@ -256,6 +262,39 @@ def test_torch_path_calls_a_frame_filler_in_numpy_order():
 def test_auto_backend_follows_the_device():
     assert not StereoConverter(build_config(overrides={"device": "cpu"})).uses_torch_path
     assert StereoConverter(build_config(overrides={"device": "cpu", "synthesis": {"backend": "torch"}})).uses_torch_path
+
+
+@pytest.mark.parametrize("backend, kind", [("numpy", NumpyBackend), ("torch", TorchBackend), ("auto", NumpyBackend)])
+def test_the_backend_is_chosen_once_and_owns_the_stages(backend, kind, monkeypatch):
+    """The device is resolved once per converter (auto on a CPU machine: numpy); every stage is the backend's."""
+    import mono2stereo_conv.devices as devices
+
+    calls = []
+    resolve = devices.resolve_device
+    monkeypatch.setattr(devices, "resolve_device", lambda device: calls.append(device) or resolve("cpu"))
+    frames, maps = _clip(n=4)
+    conv = StereoConverter(build_config(overrides={"synthesis": {"backend": backend}, "temporal": {"window": 2}}),
+                           depth_source=ArrayDepthSource(maps))
+    outs = list(conv.convert(frames))
+    assert type(conv.backend) is kind and conv.backend.device == torch.device("cpu")
+    assert conv.uses_torch_path == (kind is TorchBackend) == conv.backend.on_device
+    assert calls == ["auto"]  # the config's default device, resolved once for all the stages
+    assert len(outs) == 4 and all(isinstance(o.right, np.ndarray) for o in outs)
+    stage = conv.backend.synthesis_stage(StereoConfig(), "fast")
+    assert type(stage).__name__ == ("TorchViewSynthesis" if kind is TorchBackend else "ViewSynthesis")
+
+
+def test_depth_sources_declare_what_they_accept_and_keep(tiny_stereovggt):
+    """The torch path reads declared DepthSource attributes, not probes: a file source takes numpy frames only;
+    StereoVGGT takes the upload and, on the torch backend, keeps its maps on the device."""
+    array = ArrayDepthSource([np.ones((4, 4), np.float32)])
+    assert (array.accepts_tensors, array.can_keep_on_device, array.keep_on_device, array.device) == (
+        False, False, False, None)
+    assert TorchBackend(torch.device("cpu")).prepare_source(array).keep_on_device is False
+    source = tiny_stereovggt()
+    assert source.accepts_tensors and source.can_keep_on_device and not source.keep_on_device
+    assert NumpyBackend(torch.device("cpu")).prepare_source(source).keep_on_device is False
+    assert TorchBackend(torch.device("cpu")).prepare_source(source).keep_on_device is True
 
 
 @pytest.fixture(scope="module")

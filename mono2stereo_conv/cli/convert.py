@@ -54,7 +54,7 @@ def _default(param: str):
     return getattr(holder, key)
 
 
-def _apply_preset(ctx: click.Context, _param, value: str | None) -> str | None:
+def apply_preset(ctx: click.Context, _param, value: str | None) -> str | None:
     """Eager: the preset's values become the defaults of the options that set them."""
     if value:
         try:
@@ -174,7 +174,7 @@ _OPTIONS = [
 @click.option("-o", "--output", "output", required=True, type=click.Path(),
               help="Output file (.mkv/.mp4/.mov/.webm; for a photo .png/.jpg/.webp/.tif/.mpo); a folder when there "
                    "are several inputs or a folder input.")
-@click.option("--preset", is_eager=True, callback=_apply_preset,
+@click.option("--preset", is_eager=True, callback=apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
 @_opt("--image-format", param="image_format", type=click.Choice(IMAGE_FORMATS),
@@ -198,7 +198,7 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
     """Convert INPUTS (videos, photos, folders) to stereo 3D video, and photos to stereo photos."""
     from .. import batch
 
-    cfg = _config(ctx, preset, options)
+    cfg = config_from_options(ctx, preset, options)
     try:
         plan = batch.plan_batch(inputs, output, cfg, recursive=recursive)
     except ValueError as exc:
@@ -217,7 +217,7 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
     sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
 
 
-def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
+def config_from_options(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
     """Explicit flags (command line or environment) override the preset, which overrides the defaults."""
     explicit = {name: value for name, value in options.items()
                 if ctx.get_parameter_source(name) in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)}
