@@ -364,6 +364,32 @@ class InputConfig:
 
 
 @dataclass(frozen=True)
+class WindowConfig:
+    """The floating window: black bands at the frame edges that keep content in front of the screen from being cut
+    by the frame (see :mod:`mono2stereo_conv.stages.window` and docs/floating-window.md).
+
+    Attributes:
+        floating: ``"auto"`` - per shot and edge, as wide as the crossed content touching the edge needs;
+            ``"off"`` - no bands.
+        cap_pct: the widest band, % of the frame width (a notice names the frames that needed more).
+        rate_pct: how fast a band may widen or narrow within a shot, % of the frame width per second.
+    """
+
+    floating: str = "auto"
+    cap_pct: float = 3.0
+    rate_pct: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.floating not in ("auto", "off"):
+            raise ConfigError(f"window.floating must be 'auto' or 'off', got {self.floating!r}")
+        if not (_is_number(self.cap_pct) and 0 < self.cap_pct <= 10):
+            raise ConfigError(f"window.cap_pct must be in (0, 10] percent of the width, got {self.cap_pct!r}")
+        if not (_is_number(self.rate_pct) and 0.1 <= self.rate_pct <= 100):
+            raise ConfigError(f"window.rate_pct must be in [0.1, 100] percent of the width per second, "
+                              f"got {self.rate_pct!r}")
+
+
+@dataclass(frozen=True)
 class ConvertConfig:
     """Everything a conversion needs, besides the input and output paths."""
 
@@ -374,6 +400,7 @@ class ConvertConfig:
     fill: FillConfig = field(default_factory=FillConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
+    window: WindowConfig = field(default_factory=WindowConfig)
     device: str = "auto"
 
     def __post_init__(self) -> None:

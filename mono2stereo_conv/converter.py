@@ -29,6 +29,7 @@ from .stages import (
     StereoFrame,
     ViewSynthesis,
 )
+from .stages.window import FloatingWindow, WindowMask
 
 __all__ = ["StereoConverter", "StereoFrame", "as_rgb_uint8"]
 
@@ -73,6 +74,7 @@ class StereoConverter:
         self._filler = filler
         self._info: SourceInfo | None = None
         self._loaded = False
+        self._window: FloatingWindow | None = None  # the floating-window stage of the running video
 
     # -- set-up -----------------------------------------------------------------------------------------
     @property
@@ -143,8 +145,9 @@ class StereoConverter:
 
     def analyse(self, frames: Iterable[Frame], state: dict | None = None, *,
                 from_index: int = 0) -> Iterator[DisparityRecord]:
-        """The stateful half of :meth:`process`: depth -> shots -> statistics -> mapping (the comfort model's
-        rate limits carry state from frame to frame, so a unit's warm-up frames go through it too).
+        """The stateful half of :meth:`process`: depth -> shots -> statistics -> mapping -> floating window (the
+        comfort model's and the window's rate limits carry state from frame to frame, so a unit's warm-up frames
+        go through them too).
 
         Frames with a display index below ``from_index`` go through the depth source only (their records are
         dropped before the shot detector), so that a run starting mid-video can feed the source the same
@@ -160,14 +163,21 @@ class StereoConverter:
         records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"))(records)
         records = DepthStatistics(cfg.temporal, state.get("statistics"),
                                   zero_percentile=cfg.stereo.zero_percentile)(records)
-        return mapping(cfg.stereo, size, state.get("mapping"))(records)
+        records = mapping(cfg.stereo, size, state.get("mapping"))(records)
+        self._window = FloatingWindow(cfg.window, cfg.stereo, self._info.fps, state.get("window"))
+        return self._window(records)
 
     def render(self, records: Iterable[DisparityRecord]) -> Iterator[StereoFrame]:
-        """The per-frame half of :meth:`process`: synthesis (stateless but for the filler)."""
+        """The per-frame half of :meth:`process`: synthesis (stateless but for the filler) and the floating
+        window's bands (widths from the records' state)."""
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
         _, _, synthesis = self._backend_stages()
-        return synthesis(self.config.stereo, self._filler)(records)
+        return WindowMask()(synthesis(self.config.stereo, self._filler)(records))
+
+    def notices(self) -> list[str]:
+        """What the user should know about the last video's stages (the floating window's cap)."""
+        return self._window.notices() if self._window is not None else []
 
     def _backend_stages(self):
         """The depth, mapping and synthesis stage factories of the configured backend (numpy, or the torch

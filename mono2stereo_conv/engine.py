@@ -272,7 +272,7 @@ class _Conversion:
             raise InputError(f"{self.src}: no frame could be decoded"
                              + (f" ({reader.decode_errors[0]})" if reader.decode_errors else ""))
         report.status, warnings, report.message = completeness(reader, total)
-        report.warnings = list(reader.info.warnings) + list(plan.warnings) + warnings
+        report.warnings = list(reader.info.warnings) + list(plan.warnings) + warnings + self.converter.notices()
         source = str(self.src) if isinstance(reader, VideoReader) else None
         report.warnings += write_output(manifest.segment_paths(), source, plan, self.cfg,
                                         partial=report.status == "partial")

@@ -35,6 +35,7 @@ CONFIG_KEYS = {
     "name_style": ("output", "name_style"), "vr_fov": ("output", "vr_fov"), "vr_distance": ("output", "vr_distance"),
     "deinterlace": ("input", "deinterlace"), "inpaint": ("fill", "method"), "inpaint_steps": ("fill", "steps"),
     "device": (None, "device"), "backend": ("synthesis", "backend"),
+    "floating_window": ("window", "floating"),
 }
 
 
@@ -135,6 +136,9 @@ _OPTIONS = [
         help="Deinterlace the input: auto (when its frames are flagged interlaced), on, off."),
     _opt("--backend", param="backend", type=click.Choice(BACKENDS),
         help="Warp, fill, packing and colour conversion: numpy (CPU), torch (on --device), auto (torch on CUDA)."),
+    _opt("--floating-window", param="floating_window", type=click.Choice(["auto", "off"]),
+        help="Black bands at the left/right edge (one eye each) where content in front of the screen touches the "
+             "frame edge, so that the frame stands in front of it."),
 ]
 
 

@@ -59,9 +59,9 @@ def join_plan(parts: Sequence[dict], cfg: ConvertConfig, unit_frames: int) -> di
             return None
     histograms = [h for part in parts for h in part["histograms"]]
     pts = [p for part in parts for p in part["pts"]]
-    total, units = units_of_scan(histograms, pts, cfg, unit_frames)
-    errors = [e for part in parts for e in part["decode_errors"]]
     info = parts[0]["info"]
+    total, units = units_of_scan(histograms, pts, cfg, unit_frames, fps=info.fps)
+    errors = [e for part in parts for e in part["decode_errors"]]
     status, warnings, message = completeness_of(info, errors, sum(part["lost"] for part in parts), total)
     return {"version": PLAN_VERSION, "unit_frames": unit_frames, "total": total,
             "units": [u.to_dict() for u in units], "decode_errors": errors, "status": status,
@@ -379,7 +379,8 @@ def same_seam(seam: dict, before: dict) -> bool:
     differ)."""
     return (seam["statistics"]["ema"] == before["statistics"]["ema"]
             and seam["shots"]["histogram"] == before["shots"]["histogram"]
-            and seam["mapping"]["last"] == before["mapping"]["last"])
+            and seam["mapping"]["last"] == before["mapping"]["last"]
+            and seam.get("window") == before.get("window"))
 
 
 def _absolute_paths(cfg: ConvertConfig) -> ConvertConfig:

@@ -13,8 +13,8 @@ wider than what it outputs, so that every output frame sees exactly the inputs i
   For a unit that starts inside a shot it starts at the shot's first frame when that is at most ``warmup``
   frames back (exact), else ``warmup`` frames back (the statistics' EMA then converges to the single run's
   value; the driver checks the seam and re-runs the unit from its predecessor's state when it differs).
-* ``[end, decode_to)``: look-ahead. The statistics window of the last output frames (when ``end`` is inside a
-  shot) and the rest of the last depth batch.
+* ``[end, decode_to)``: look-ahead. The statistics window and the floating window's look-ahead of the last output
+  frames (when ``end`` is inside a shot) and the rest of the last depth batch.
 
 Units are whole shots packed up to ``unit_frames``; a shot longer than twice that is split into pieces of about
 ``unit_frames`` (unless ``split_shots`` is off: a stateful hole filler, whose state is not in the records).
@@ -142,10 +142,14 @@ def plan_units(frames: Iterator, cfg: ConvertConfig, unit_frames: int) -> tuple[
 
 
 def units_of_scan(histograms: Sequence, pts: Sequence[int | None], cfg: ConvertConfig,
-                  unit_frames: int) -> tuple[int, list[Unit]]:
-    """The units of a scanned film (every frame's cut-probe histogram and pts, in display order)."""
+                  unit_frames: int, fps: float | None = None) -> tuple[int, list[Unit]]:
+    """The units of a scanned film (every frame's cut-probe histogram and pts, in display order; ``fps``: its
+    frame rate, which sets the floating window's look-ahead)."""
+    from ..stages.window import lookahead_frames
+
     starts = shot_starts(histograms, cfg.temporal.cut_threshold)
+    ahead = (cfg.temporal.window if cfg.temporal.enabled else 1) + lookahead_frames(cfg.window, cfg.stereo, fps)
     units = split_units(len(histograms), starts, unit_frames=unit_frames, batch=max(1, cfg.depth.batch_size),
-                        window=cfg.temporal.window if cfg.temporal.enabled else 1,
+                        window=ahead,
                         warmup=warmup_frames(cfg.temporal), split_shots=cfg.fill.method == "fast", pts=pts)
     return len(histograms), units
