@@ -154,3 +154,34 @@ def test_fractional_widths_darken_one_column_in_part():
     assert (left[:, :2] == 0).all() and (left[:, 2] == 150).all() and (left[:, 3:] == 200).all()
     assert (right[:, 9] == 0).all() and (right[:, 8] == 100).all() and (right[:, :8] == 200).all()
     assert (view == 200).all()  # the input is not changed
+
+
+def test_m2s_convert_with_default_options_masks_the_left_eye(tmp_path, monkeypatch):
+    """The way users run it: `m2s convert IN -o OUT --depth D` with the defaults and the progress bar on; the
+    output read back by FFmpeg (PyAV)."""
+    from click.testing import CliRunner
+    from media import decoded_frames, make_depth_video, make_video
+
+    from mono2stereo_conv.cli import main
+
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)
+    n, w, h = 24, 320, 96
+    src, depth = tmp_path / "in.mp4", tmp_path / "d.mkv"
+    make_video(src, n_frames=n, width=w, height=h, audio=False)
+    near_left = np.full((h, w), 50, np.uint8)
+    near_left[20:80, :60] = 230  # a near box cut by the left edge in every frame
+    make_depth_video(depth, [near_left] * n)
+    outs = {}
+    for mode in ("auto", "off"):
+        args = ["convert", str(src), "-o", str(tmp_path / f"{mode}.mkv"), "--depth", str(depth)]
+        result = CliRunner().invoke(main, args + ([] if mode == "auto" else ["--floating-window", "off"]))
+        assert result.exit_code == 0, result.output
+        outs[mode] = decoded_frames(tmp_path / f"{mode}.mkv")
+    auto, off = np.stack(outs["auto"]).astype(int), np.stack(outs["off"]).astype(int)
+    assert auto.shape == (n, h, 2 * w, 3)
+    band = auto[:, 20:80, :2]  # the left eye's outermost columns beside the box (one 4:2:0 chroma pair)
+    print(f"band: mean {band.mean():.2f}, max {band.max()}; without the window {off[:, 20:80, :2].mean():.1f}")
+    assert band.mean() < 3 and np.percentile(band, 99) <= 16 and off[:, 20:80, :2].mean() > 60
+    # the rest of both eyes differs by the lossy encoding only (crf 18), the right eye's left edge is not masked
+    assert np.abs(auto[:, :, 8:w] - off[:, :, 8:w]).mean() < 8 and np.abs(auto[:, :, w:] - off[:, :, w:]).mean() < 8
+    assert auto[:, 20:80, w:w + 2].mean() > 60
