@@ -14,6 +14,8 @@ import logging
 import click
 
 _COMMANDS = {
+    "analyze": ("mono2stereo_conv.cli.analyze:analyze",
+                "The depth script of a film: parallax per shot over time (PNG, CSV, JSON) and suggestions."),
     "convert": ("mono2stereo_conv.cli.convert:convert", "Convert videos, images or folders to stereo 3D video."),
     "depth": ("mono2stereo_conv.cli.depth:depth",
               "Write the depth of a video as a lossless 16-bit video (reused by convert --depth)."),

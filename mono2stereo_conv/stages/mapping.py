@@ -7,7 +7,8 @@ at most ``MAX_SHIFT_STEP_PCT`` % of the width per frame (about 1 % per second at
 ``MAX_GAIN_STEP`` relative per frame. A cut takes the new shot's values at once. Within the ramp the hard
 limits still hold (the map is clipped to them).
 
-Resume: each record's ``state["mapping"]`` holds the limited shift and gain of its frame.
+Resume: each record's ``state["mapping"]`` holds the limited shift and gain of its frame (and the robust range
+``s_low``/``s_high`` before the fit, which the depth script reads).
 """
 
 from __future__ import annotations
@@ -79,7 +80,8 @@ class DisparityMapping:
             gain = _approach(last["gain"], target.gain, MAX_GAIN_STEP * max(last["gain"], 1e-6))
             shift = _approach(last["shift_px"], target.gain * target.s0, MAX_SHIFT_STEP_PCT / 100.0 * width)
             chosen = dataclasses.replace(target, gain=gain, s0=shift / gain if gain > 0 else target.s0)
-        self._last = {"shift_px": chosen.shift_px, "gain": chosen.gain, "width": width}
+        self._last = {"shift_px": chosen.shift_px, "gain": chosen.gain, "width": width,
+                      "s_low": chosen.s_low, "s_high": chosen.s_high}  # the robust range, for the depth script
         return chosen
 
     def map(self, rec: StatsRecord) -> np.ndarray:

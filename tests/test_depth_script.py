@@ -1,0 +1,73 @@
+"""`m2s analyze`: the depth script of a multi-shot film, checked against the conversion's own per-frame numbers."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+from click.testing import CliRunner
+from shot_media import shots_clip
+
+from mono2stereo_conv import StereoConverter
+from mono2stereo_conv.cli import main
+from mono2stereo_conv.config import build_config
+from mono2stereo_conv.io.reader import open_input
+from mono2stereo_conv.stages.window import window_widths
+
+CUTS = (30, 55, 80)
+N = 96
+
+
+def engine_frames(src, depth):
+    """Every output of the full conversion path (warp and fill included) of ``src``, numpy."""
+    cfg = build_config(overrides={"depth": {"source": "file", "path": str(depth)}, "device": "cpu"})
+    reader = open_input(src)
+    conv = StereoConverter(cfg)
+    conv.start(reader.info)
+    try:
+        return list(conv.process(reader.frames())), reader.info.width
+    finally:
+        reader.close()
+
+
+def test_analyze_writes_the_numbers_of_the_conversion(tmp_path, monkeypatch):
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)  # the default path: the progress bar on
+    src, depth = shots_clip(tmp_path / "film", N, CUTS, audio=False)
+    out = tmp_path / "script"
+    result = CliRunner().invoke(main, ["analyze", str(src), "--depth", str(depth), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "4 shot(s)" in result.output and "suggestions:" in result.output
+    for name in ("script.png", "script.csv", "script.json", "summary.txt"):
+        assert (out / name).stat().st_size > 0
+    rows = list(csv.DictReader(open(out / "script.csv", encoding="utf-8")))
+    doc = json.loads((out / "script.json").read_text())
+    frames, width = engine_frames(src, depth)
+    assert len(rows) == len(frames) == len(doc["frames"]) == N
+    pct = 100.0 / width
+    for row, item, js in zip(rows, frames, doc["frames"], strict=True):
+        d = item.disparity
+        mapping = item.state["mapping"]["last"]
+        far, near = np.percentile(d[::4, ::4], [2, 98])
+        assert int(row["index"]) == item.index == js["index"]
+        assert int(row["shot"]) == item.state["shots"]["shot"]
+        assert abs(float(row["near_after_pct"]) - near * pct) < 1e-6 and abs(float(row["far_after_pct"]) - far * pct) < 1e-6
+        assert abs(float(row["gain"]) - mapping["gain"]) < 1e-9
+        plane = mapping["shift_px"] / mapping["gain"]
+        assert abs(float(row["near_before_pct"]) - (mapping["s_high"] - plane) * pct) < 1e-6
+        assert abs(float(row["window_left_pct"]) - window_widths(item.state)[0] * pct) < 1e-9
+        assert abs(float(row["window_right_pct"]) - window_widths(item.state)[1] * pct) < 1e-9
+        assert abs(float(row["edge_left_px"]) - max(0.0, float(d[:, 0].max()))) < 1e-5
+        assert js["near_after_pct"] == float(row["near_after_pct"])
+    shots = doc["shots"]
+    assert [s["first_frame"] for s in shots] == [0, *CUTS]
+    assert [s["frames"] for s in shots] == [30, 25, 25, 16]
+    assert shots[1]["near_after_pct"] == max(float(r["near_after_pct"]) for r in rows[30:55])
+    # the output never leaves the comfort limits, the robust range before the fit may
+    assert all(s["near_after_pct"] <= 1.0 + 1e-6 and s["far_after_pct"] >= -2.0 - 1e-6 for s in shots)
+    assert any(s["min_gain"] < 1 for s in shots) and "flatten" in (out / "summary.txt").read_text()
+
+
+def test_analyze_refuses_a_missing_input(tmp_path):
+    result = CliRunner().invoke(main, ["analyze", str(tmp_path / "nope.mp4"), "--depth", str(tmp_path / "d.mkv")])
+    assert result.exit_code != 0 and "no such file" in result.output and "Traceback" not in result.output
