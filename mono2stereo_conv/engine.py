@@ -107,7 +107,7 @@ def validate_paths(src: Path, dst: Path, cfg: ConvertConfig) -> list[Path]:
 
 def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, resume: bool = False,
                  converter: StereoConverter | None = None, progress: bool = True,
-                 keep_work: bool = False) -> FileReport:
+                 keep_work: bool = False, report_script: bool = False) -> FileReport:
     """Convert ``src`` to ``dst``; never raises for per-file problems, returns a :class:`FileReport`.
 
     Args:
@@ -118,6 +118,9 @@ def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, res
         converter: a loaded converter to reuse across files (a batch loads the models once).
         progress: show a tqdm bar with fps and ETA.
         keep_work: keep the work folder after success (debugging).
+        report_script: also write the film's depth script (:mod:`.script`) into ``<dst stem>.script/``, from the
+            frames as converted (a resumed run analyses the input again for it: the frames before the resume
+            point are not in this run).
     """
     src, dst = Path(src), Path(dst)
     t0 = time.perf_counter()
@@ -126,7 +129,10 @@ def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, res
     try:
         report.outputs = [str(o) for o in validate_paths(src, dst, config)]
         conversion = _Conversion(src, dst, config, converter or StereoConverter(config), progress)
+        conversion.rows = [] if report_script else None
         conversion.run(resume, keep_work, report)
+        if report_script:
+            _write_report(src, dst, config, conversion, report)
     except (M2SError, av.error.FFmpegError, OSError, RuntimeError, ValueError) as exc:
         # a failure of this file must not stop a batch: report it in words a user can act on
         log.debug("conversion of %s failed", src, exc_info=True)
@@ -141,6 +147,21 @@ def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, res
     finally:
         report.seconds = time.perf_counter() - t0
     return report
+
+
+def _write_report(src: Path, dst: Path, cfg: ConvertConfig, conversion: _Conversion, report: FileReport) -> None:
+    from .script import analyze_file, report_folder, script_title, write_script
+
+    folder = report_folder(dst)
+    try:
+        if report.resumed_from or not conversion.rows:
+            analyze_file(src, folder, cfg, progress=conversion.progress, converter=conversion.converter)
+        else:
+            write_script(conversion.rows, cfg, folder, script_title(src, cfg))
+    except (M2SError, OSError, ValueError) as exc:  # the film is converted; only its report is missing
+        report.warnings.append(f"depth script not written: {describe_failure(exc)}")
+        return
+    report.warnings.append(f"depth script written to {folder}")
 
 
 def _resume_hint(dst: Path) -> str:
@@ -250,6 +271,7 @@ class _Conversion:
     def __init__(self, src: Path, dst: Path, cfg: ConvertConfig, converter: StereoConverter, progress: bool):
         self.src, self.dst, self.cfg, self.converter, self.progress = src, dst, cfg, converter, progress
         self.made_work = False  # whether this run opened (and so may remove) the work folder
+        self.rows: list | None = None  # the depth script's rows of the converted frames, when asked for
         self.deep = False  # frames decoded as uint16 (see high_bit_depth)
 
     def run(self, resume: bool, keep_work: bool, report: FileReport) -> None:
@@ -300,6 +322,10 @@ class _Conversion:
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
             for item in conv.process(frames, manifest.resume_state):
+                if self.rows is not None:
+                    from .script import frame_row
+
+                    self.rows.append(frame_row(item, reader.info.fps))
                 yield item, conv.pictures(item, plan.layout, plan.encode)
 
         total, state = manifest.next_index, None

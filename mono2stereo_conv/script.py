@@ -48,14 +48,15 @@ class FrameRow:
 def frame_row(item, fps: float | None) -> FrameRow:
     """The row of one record (DisparityRecord or StereoFrame; numpy or torch disparity)."""
     disparity = item.disparity
-    if hasattr(disparity, "detach"):
-        disparity = disparity.detach().cpu().numpy()
-    width = disparity.shape[1]
+    width = int(disparity.shape[1])
+    sample, first, last = disparity[::SAMPLE, ::SAMPLE], disparity[:, 0], disparity[:, -1]
+    if hasattr(disparity, "detach"):  # only the sample and the edge columns leave the device
+        sample, first, last = (a.detach().cpu().numpy() for a in (sample, first, last))
     pct = 100.0 / width
     mapping = item.state["mapping"]["last"]
     plane = mapping["shift_px"] / mapping["gain"] if mapping["gain"] > 0 else 0.0
-    far, near = np.percentile(disparity[::SAMPLE, ::SAMPLE], [2.0, 98.0])
-    edges = [max(0.0, float(disparity[:, 0].max())), max(0.0, float(disparity[:, -1].max()))]
+    far, near = np.percentile(sample, [2.0, 98.0])
+    edges = [max(0.0, float(first.max())), max(0.0, float(last.max()))]
     widths = window_widths(item.state)
     frame = item.frame
     time = float(frame.exact_time) if getattr(frame, "exact_time", None) is not None else frame.index / (fps or 24.0)
@@ -227,7 +228,15 @@ def analyze_file(src: Path, folder: Path, cfg: ConvertConfig, *, progress: bool 
         reader.close()
     if not rows:
         raise InputError(f"{src}: no frame could be decoded")
+    return rows, write_script(rows, cfg, folder, script_title(src, cfg))
+
+
+def script_title(src: Path, cfg: ConvertConfig) -> str:
     s = cfg.stereo
-    title = (f"{src.name}: depth script (mode {s.mode}, convergence {s.convergence}, limits "
-             f"+{s.parallax_front_pct:g} % / -{s.parallax_behind_pct:g} %)")
-    return rows, write_script(rows, cfg, folder, title)
+    return (f"{src.name}: depth script (mode {s.mode}, convergence {s.convergence}, limits "
+            f"+{s.parallax_front_pct:g} % / -{s.parallax_behind_pct:g} %)")
+
+
+def report_folder(dst: Path) -> Path:
+    """Where ``m2s convert --report`` writes the depth script of ``dst``: ``<dst stem>.script`` beside it."""
+    return dst.with_name(f"{dst.stem}.script")

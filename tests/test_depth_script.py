@@ -71,3 +71,17 @@ def test_analyze_writes_the_numbers_of_the_conversion(tmp_path, monkeypatch):
 def test_analyze_refuses_a_missing_input(tmp_path):
     result = CliRunner().invoke(main, ["analyze", str(tmp_path / "nope.mp4"), "--depth", str(tmp_path / "d.mkv")])
     assert result.exit_code != 0 and "no such file" in result.output and "Traceback" not in result.output
+
+
+def test_convert_report_writes_the_same_script_as_analyze(tmp_path):
+    src, depth = shots_clip(tmp_path / "film", 40, (20,), audio=False)
+    out = tmp_path / "film_3d.mkv"
+    args = ["--depth", str(depth), "--no-progress", "--encoder-preset", "ultrafast"]
+    result = CliRunner().invoke(main, ["convert", str(src), "-o", str(out), "--report", *args])
+    assert result.exit_code == 0, result.output
+    assert out.exists() and "depth script written" in result.output
+    converted = list(csv.DictReader(open(tmp_path / "film_3d.script" / "script.csv", encoding="utf-8")))
+    result = CliRunner().invoke(main, ["analyze", str(src), "-o", str(tmp_path / "a"), *args[:3]])
+    assert result.exit_code == 0, result.output
+    analysed = list(csv.DictReader(open(tmp_path / "a" / "script.csv", encoding="utf-8")))
+    assert converted == analysed and len(converted) == 40

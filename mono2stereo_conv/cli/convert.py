@@ -153,6 +153,8 @@ _OPTIONS = [
 @click.option("--skip-existing", is_flag=True, help="Skip inputs whose output already exists.")
 @click.option("--resume", is_flag=True, help="Continue interrupted conversions where they stopped.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
+@click.option("--report", is_flag=True,
+              help="Also write each film's depth script (chart, CSV, JSON, summary) into OUTPUT-NAME.script/.")
 @click.option("--cluster", metavar="local[:N]|auto|HOST:PORT|ray://HOST:PORT",
               help="Run on Ray: files and the shot-aligned units of each film spread over workers (needs "
                    "mono2stereo-conv[cluster]; outputs on storage every node sees).")
@@ -161,8 +163,8 @@ _OPTIONS = [
 @click.option("--cpus-per-unit", type=click.FloatRange(min=0, min_open=True), default=1, show_default=True,
               help="With --cluster: CPUs each unit asks for (synthesis and encoding; on GPU nodes, cores / GPUs).")
 @click.pass_context
-def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
-            unit_frames, cpus_per_unit, **options):
+def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, report,
+            cluster, unit_frames, cpus_per_unit, **options):
     """Convert INPUTS (videos, images, folders) to stereo 3D video."""
     cfg = _config(ctx, preset, options)
     items, scanned = collect_inputs(inputs, recursive)
@@ -178,9 +180,12 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
                               o.layout, style, o.anaglyph))
             for src, rel in items]
     if cluster:
+        if report:
+            raise click.UsageError("--report is not available with --cluster; run `m2s analyze` on the input")
         sys.exit(run_cluster(cfg, jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
                              skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
+    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                       report=report))
 
 
 def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
@@ -227,7 +232,8 @@ def collect_inputs(inputs: tuple[str, ...], recursive: bool) -> tuple[list[tuple
     return items, scanned
 
 
-def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool) -> int:
+def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool,
+              report: bool = False) -> int:
     """Convert every (input, output) job with one loaded converter; returns the exit code.
 
     Inputs and outputs are checked first (a missing input is reported as such even when the weights are
@@ -249,7 +255,8 @@ def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, pr
     batch_bar = tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2)
     try:
         for src, dst in todo:
-            rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
+            rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress,
+                               report_script=report)
             reports.append(rep)
             _print_report(rep)
             batch_bar.update(1)
