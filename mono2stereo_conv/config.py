@@ -390,6 +390,95 @@ class WindowConfig:
 
 
 @dataclass(frozen=True)
+class ShotOverride:
+    """One per-shot grading entry (``--shots FILE``): which frames, and the settings that replace the film's there.
+
+    Attributes:
+        shot: the shot number (1 = the first, as the depth script numbers them), or None for a time range.
+        start / end: a time range in seconds, [start, end), when ``shot`` is None.
+        convergence: ``"auto"`` or 0..1 (as ``stereo.convergence``); None keeps the film's.
+        strength: a factor on the film's strength (``stereo.baseline`` or ``stereo.divergence``); None = 1.
+        parallax_front / parallax_behind: comfort limits, % of the width; None keeps the film's.
+        floating_window: ``"auto"`` or ``"off"``; None keeps the film's.
+        two_d: both eyes the source picture (title cards, a shot the model gets wrong).
+    """
+
+    shot: int | None = None
+    start: float | None = None
+    end: float | None = None
+    convergence: float | str | None = None
+    strength: float | None = None
+    parallax_front: float | None = None
+    parallax_behind: float | None = None
+    floating_window: str | None = None
+    two_d: bool = False
+
+    def __post_init__(self) -> None:
+        where = f"shot {self.shot}" if self.shot is not None else f"time range {self.start}..{self.end} s"
+        if self.shot is not None:
+            if not (isinstance(self.shot, int) and not isinstance(self.shot, bool) and self.shot >= 1):
+                raise ConfigError(f"shots: the shot number must be an integer >= 1, got {self.shot!r}")
+            if self.start is not None or self.end is not None:
+                raise ConfigError(f"shots: {where} has a time range too; give a shot number or start/end")
+        elif not (_is_number(self.start) and _is_number(self.end) and 0 <= self.start < self.end):
+            raise ConfigError(f"shots: an entry needs a shot number or start < end in seconds, got {where}")
+        if self.strength is not None and not (_is_number(self.strength) and 0 < self.strength <= 10):
+            raise ConfigError(f"shots: {where}: strength must be a factor in (0, 10] (2d = true for none), "
+                              f"got {self.strength!r}")
+        for key in ("parallax_front", "parallax_behind"):
+            value = getattr(self, key)
+            if value is not None and not (_is_number(value) and 0 <= value <= 10):
+                raise ConfigError(f"shots: {where}: {key} must be in [0, 10] percent of the width, got {value!r}")
+        if self.convergence not in (None, "auto") and not (_is_number(self.convergence) and 0 <= self.convergence <= 1):
+            raise ConfigError(f"shots: {where}: convergence must be 'auto' or in [0, 1], got {self.convergence!r}")
+        if self.floating_window not in (None, "auto", "off"):
+            raise ConfigError(f"shots: {where}: floating_window must be 'auto' or 'off', got {self.floating_window!r}")
+        if not isinstance(self.two_d, bool):
+            raise ConfigError(f"shots: {where}: 2d must be true or false, got {self.two_d!r}")
+
+    def stereo(self, film: StereoConfig, metric: bool) -> StereoConfig:
+        """The film's stereo settings with this entry's replacements, for a metric or relative depth source."""
+        changes: dict[str, Any] = {}
+        if self.convergence is not None:
+            changes["convergence"] = self.convergence
+            if self.convergence != "auto":
+                changes["zero_parallax_percentile"] = None
+        for key, name in (("parallax_front", "parallax_front_pct"), ("parallax_behind", "parallax_behind_pct")):
+            if getattr(self, key) is not None:
+                changes[name] = getattr(self, key)
+        if self.strength is not None:
+            if film.mode_for(metric) == "prior":
+                changes["baseline"] = film.effective_baseline * self.strength
+            else:
+                changes["divergence"] = film.effective_divergence * self.strength
+        try:
+            return dataclasses.replace(film, **changes)
+        except ConfigError as exc:
+            where = f"shot {self.shot}" if self.shot is not None else f"{self.start}..{self.end} s"
+            raise ConfigError(f"shots: {where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class GradingConfig:
+    """Per-shot overrides (``--shots FILE``, :mod:`mono2stereo_conv.grading`); entries later in the file win."""
+
+    overrides: tuple[ShotOverride, ...] = ()
+
+    def __post_init__(self) -> None:
+        items = []
+        for item in self.overrides:
+            if isinstance(item, Mapping):
+                try:
+                    item = ShotOverride(**item)
+                except TypeError as exc:
+                    raise ConfigError(f"shots: {exc}") from None
+            if not isinstance(item, ShotOverride):
+                raise ConfigError(f"shots: an entry must be a table of settings, got {item!r}")
+            items.append(item)
+        object.__setattr__(self, "overrides", tuple(items))
+
+
+@dataclass(frozen=True)
 class ConvertConfig:
     """Everything a conversion needs, besides the input and output paths."""
 
@@ -401,6 +490,7 @@ class ConvertConfig:
     output: OutputConfig = field(default_factory=OutputConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
     window: WindowConfig = field(default_factory=WindowConfig)
+    grading: GradingConfig = field(default_factory=GradingConfig)
     device: str = "auto"
 
     def __post_init__(self) -> None:

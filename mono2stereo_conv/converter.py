@@ -29,6 +29,7 @@ from .stages import (
     StereoFrame,
     ViewSynthesis,
 )
+from .grading import Grading
 from .stages.window import FloatingWindow, WindowMask
 
 __all__ = ["StereoConverter", "StereoFrame", "as_rgb_uint8"]
@@ -144,14 +145,15 @@ class StereoConverter:
         return self.render(self.analyse(frames, state))
 
     def analyse(self, frames: Iterable[Frame], state: dict | None = None, *,
-                from_index: int = 0) -> Iterator[DisparityRecord]:
+                from_index: int = 0, first_shot: int = 0) -> Iterator[DisparityRecord]:
         """The stateful half of :meth:`process`: depth -> shots -> statistics -> mapping -> floating window (the
         comfort model's and the window's rate limits carry state from frame to frame, so a unit's warm-up frames
         go through them too).
 
         Frames with a display index below ``from_index`` go through the depth source only (their records are
         dropped before the shot detector), so that a run starting mid-video can feed the source the same
-        batches as a run from the start.
+        batches as a run from the start. ``first_shot``: the film's number of the shot the frames start in
+        (a cluster unit), so that ``--shots`` entries by shot number find their shots.
         """
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
@@ -160,11 +162,13 @@ class StereoConverter:
         records = depth(self.depth_source)(frames)
         if from_index:
             records = (r for r in records if r.frame.index >= from_index)
-        records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"))(records)
+        records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"), first_shot)(records)
         records = DepthStatistics(cfg.temporal, state.get("statistics"),
                                   zero_percentile=cfg.stereo.zero_percentile)(records)
-        records = mapping(cfg.stereo, size, state.get("mapping"))(records)
-        self._window = FloatingWindow(cfg.window, cfg.stereo, self._info.fps, state.get("window"))
+        mapper = mapping(cfg.stereo, size, state.get("mapping"))
+        mapper.grading, mapper.fps = Grading(cfg.grading), self._info.fps
+        records = mapper(records)
+        self._window = FloatingWindow(cfg.window, cfg.stereo, self._info.fps, state.get("window"), cfg.grading)
         return self._window(records)
 
     def render(self, records: Iterable[DisparityRecord]) -> Iterator[StereoFrame]:

@@ -139,6 +139,9 @@ _OPTIONS = [
     _opt("--floating-window", param="floating_window", type=click.Choice(["auto", "off"]),
         help="Black bands at the left/right edge (one eye each) where content in front of the screen touches the "
              "frame edge, so that the frame stands in front of it."),
+    click.option("--shots", "shots", type=click.Path(), default=None,
+                 help="Per-shot grading (.toml or .csv; `m2s analyze` writes a template): convergence, strength, "
+                      "parallax limits, floating window or 2d per shot number or time range."),
 ]
 
 
@@ -197,6 +200,14 @@ def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertCon
             raise click.BadParameter("--depth implies --depth-source file", param_hint="--depth")
         explicit["depth_source"] = "file"
     overrides: dict = {}
+    shots = explicit.pop("shots", None)
+    if shots:
+        from ..grading import load_shots
+
+        try:
+            overrides["grading"] = {"overrides": load_shots(shots).overrides}
+        except M2SError as exc:
+            raise click.BadParameter(str(exc), param_hint="--shots") from None
     for name, value in explicit.items():
         section, key = CONFIG_KEYS[name]
         if section is None:

@@ -46,6 +46,7 @@ class Unit:
     decode_to: int
     shot_start: int  # first frame of the shot that holds ``first``
     decode_pts: int | None = None
+    shot_index: int = 0  # the film's number (0-based) of the shot that holds ``first``
 
     @property
     def frames(self) -> int:
@@ -126,13 +127,14 @@ def split_units(total: int, starts: Sequence[int], *, unit_frames: int, batch: i
     units: list[Unit] = []
     for span in _spans(total, starts, unit_frames):
         for first, end in _pieces(*span, unit_frames, split_shots):
-            shot_start = starts[bisect.bisect_right(starts, first) - 1]
+            shot_index = bisect.bisect_right(starts, first) - 1
+            shot_start = starts[shot_index]
             warm_from = first if first == shot_start else max(shot_start, first - warmup)
             decode_from = warm_from // batch * batch
             ahead = end if end == total or end in cuts else end + window - 1
             decode_to = min(total, max(ahead, -(-end // batch) * batch))
             units.append(Unit(len(units), first, end, warm_from, decode_from, decode_to, shot_start,
-                              pts[decode_from] if pts is not None else None))
+                              pts[decode_from] if pts is not None else None, shot_index))
     return units
 
 
@@ -148,7 +150,8 @@ def units_of_scan(histograms: Sequence, pts: Sequence[int | None], cfg: ConvertC
     from ..stages.window import lookahead_frames
 
     starts = shot_starts(histograms, cfg.temporal.cut_threshold)
-    ahead = (cfg.temporal.window if cfg.temporal.enabled else 1) + lookahead_frames(cfg.window, cfg.stereo, fps)
+    ahead = (cfg.temporal.window if cfg.temporal.enabled else 1) + lookahead_frames(cfg.window, cfg.stereo, fps,
+                                                                                    cfg.grading)
     units = split_units(len(histograms), starts, unit_frames=unit_frames, batch=max(1, cfg.depth.batch_size),
                         window=ahead,
                         warmup=warmup_frames(cfg.temporal), split_shots=cfg.fill.method == "fast", pts=pts)

@@ -168,7 +168,7 @@ def _encode_unit(converter: StereoConverter, reader, plan, unit: Unit, folder: P
                 return
 
     def produce():
-        records = converter.analyse(unit_frames(reader, unit), state, from_index=start)
+        records = converter.analyse(unit_frames(reader, unit), state, from_index=start, first_shot=unit.shot_index)
         for item in converter.render(kept(records)):
             yield item, converter.pictures(item, plan.layout, plan.encode)
 

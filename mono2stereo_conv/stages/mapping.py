@@ -54,7 +54,10 @@ class DisparityMapping:
             raise ValueError(f"frame_size must be (height, width) > 0, got {frame_size!r}")
         self.stereo = stereo
         self.frame_size = tuple(frame_size) if frame_size is not None else None
-        self._mappers: dict[int, StereoMapper] = {}
+        self._mappers: dict[tuple[int, StereoConfig], StereoMapper] = {}
+        self.grading = None  # a grading.Grading with per-shot overrides (set by the converter), or None
+        self.fps: float | None = None  # the video's frame rate, for the overrides' time ranges
+        self._current = stereo  # the stereo settings of the record being mapped (the film's, or its shot's)
         self._last: dict | None = None  # {"shift_px", "gain", "width"} of the previous frame, or None after a cut
         if state is not None:
             if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
@@ -66,9 +69,18 @@ class DisparityMapping:
         return {"version": STATE_VERSION, "last": dict(self._last) if self._last is not None else None}
 
     def _mapper(self, width: int) -> StereoMapper:
-        if width not in self._mappers:
-            self._mappers[width] = StereoMapper(self.stereo, width)
-        return self._mappers[width]
+        key = (width, self._current)
+        if key not in self._mappers:
+            self._mappers[key] = StereoMapper(self._current, width)
+        return self._mappers[key]
+
+    def _select(self, rec: StatsRecord) -> bool:
+        """Take the record's shot's settings (``--shots``); returns whether the shot is graded 2d."""
+        from ..grading import frame_time
+
+        entry = self.grading.entry(rec.shot, frame_time(rec.frame, self.fps)) if self.grading else None
+        self._current = self.stereo if entry is None else entry.stereo(self.stereo, rec.raw.metric)
+        return entry is not None and entry.two_d
 
     def comfort(self, rec: StatsRecord, width: int) -> ComfortMap:
         """The frame's comfort map after the per-frame rate limits (updates the stage's state)."""
@@ -91,5 +103,8 @@ class DisparityMapping:
 
     def __call__(self, records: Iterable[StatsRecord]) -> Iterator[DisparityRecord]:
         for rec in records:
+            two_d = self._select(rec)
             disparity = self.map(rec)
+            if two_d:  # both eyes the source: no disparity at all (the warp by 0 is the identity)
+                disparity = disparity * 0
             yield DisparityRecord(rec.frame, disparity, rec.new_shot, {**rec.state, "mapping": self.state()})

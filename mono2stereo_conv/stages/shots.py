@@ -55,14 +55,15 @@ class ShotDetector:
     Args:
         threshold: cut threshold on the histogram distance of consecutive frames.
         state: a ``ShotRecord.state`` to continue from (resume), or None for the start of a video.
+        first_shot: the number of the first shot (a cluster unit starting at a later shot of the film).
     """
 
-    def __init__(self, threshold: float, state: dict | None = None):
+    def __init__(self, threshold: float, state: dict | None = None, first_shot: int = 0):
         if not 0 < threshold <= 1:
             raise ValueError(f"threshold must be in (0, 1], got {threshold}")
         self.threshold = threshold
         self._previous: np.ndarray | None = None
-        self._shot = 0
+        self._shot = first_shot
         if state is not None:
             if not isinstance(state, dict) or state.get("version") != STATE_VERSION:
                 raise ValueError(f"shot state must come from a ShotRecord (version {STATE_VERSION}), got {state!r:.200}")

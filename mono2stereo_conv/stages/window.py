@@ -20,7 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..config import StereoConfig, WindowConfig
+from ..config import GradingConfig, StereoConfig, WindowConfig
 from .records import DisparityRecord
 
 STATE_VERSION = 1
@@ -31,12 +31,16 @@ TOUCH_QUANTILE = 0.995  # content touches an edge when more than 0.5 % of the ro
 MIN_TARGET_PX = 0.5  # crossed disparity below this at an edge needs no window
 
 
-def lookahead_frames(window: WindowConfig, stereo: StereoConfig, fps: float | None) -> int:
+def lookahead_frames(window: WindowConfig, stereo: StereoConfig, fps: float | None,
+                     grading: GradingConfig | None = None) -> int:
     """Frames the stage looks ahead: the time the width needs to rise to the largest target it can meet
-    (the front limit plus the margin, at most the cap) at ``rate_pct`` % of the width per second."""
-    if window.floating == "off":
+    (the largest front limit, of the film or a graded shot, plus the margin, at most the cap) at ``rate_pct`` % of
+    the width per second."""
+    overrides = grading.overrides if grading is not None else ()
+    if window.floating == "off" and not any(o.floating_window == "auto" for o in overrides):
         return 0
-    reach = min(window.cap_pct, stereo.parallax_front_pct + MARGIN_PCT)
+    front = max([stereo.parallax_front_pct] + [o.parallax_front for o in overrides if o.parallax_front is not None])
+    reach = min(window.cap_pct, front + MARGIN_PCT)
     return math.ceil((fps or DEFAULT_FPS) * reach / window.rate_pct) + 1
 
 
@@ -65,12 +69,17 @@ class FloatingWindow:
         stereo: the comfort limits (the look-ahead follows the front limit).
         fps: the video's frame rate (None: 24).
         state: a record's ``state["window"]`` to continue from (resume), or None.
+        grading: the per-shot overrides (``--shots``), which may turn the window on or off per shot.
     """
 
-    def __init__(self, window: WindowConfig, stereo: StereoConfig, fps: float | None, state: dict | None = None):
+    def __init__(self, window: WindowConfig, stereo: StereoConfig, fps: float | None, state: dict | None = None,
+                 grading: GradingConfig | None = None):
+        from ..grading import Grading
+
         self.window = window
         self.fps = float(fps or DEFAULT_FPS)
-        self.lookahead = lookahead_frames(window, stereo, fps)
+        self.lookahead = lookahead_frames(window, stereo, fps, grading)
+        self.grading = Grading(grading or GradingConfig())
         self._last: list[float] | None = None  # widths of the previous frame of the shot; None after a cut
         self.capped_frames = 0
         if state is not None:
@@ -102,7 +111,13 @@ class FloatingWindow:
             yield self._release(pending)
 
     def _targets(self, rec: DisparityRecord) -> list[float]:
-        if self.window.floating == "off":
+        floating = self.window.floating
+        if self.grading:
+            from ..grading import frame_time
+
+            entry = self.grading.entry(rec.state["shots"]["shot"], frame_time(rec.frame, self.fps))
+            floating = entry.floating_window or floating if entry is not None else floating
+        if floating == "off":
             return [0.0, 0.0]
         width = int(rec.disparity.shape[-1])
         targets, capped = edge_targets(rec.disparity, self.window.cap_pct / 100 * width)

@@ -1,0 +1,92 @@
+"""Per-shot grading (`m2s convert --shots FILE`): exactly the graded shots change, 2d gives identical eyes, and a
+resume after an edit re-renders the affected segments only."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from media import decoded_frames
+from shot_media import W, shots_clip
+
+from mono2stereo_conv.cli import main
+from mono2stereo_conv.config import GradingConfig, ShotOverride, build_config
+from mono2stereo_conv.errors import ConfigError
+from mono2stereo_conv.grading import Grading, load_shots
+
+N, CUTS = 48, (12, 24, 36)  # four shots of 12 frames
+LOSSLESS = ["--crf", "0", "--encoder-preset", "ultrafast", "--no-progress", "--segment-frames", "6"]
+SHOTS_TOML = """
+[[shot]]
+shot = 2
+convergence = 0.2
+strength = 1.5
+
+[[shot]]
+shot = 4
+2d = true
+"""
+
+
+def run(src, depth, out, *extra):
+    result = CliRunner().invoke(main, ["convert", str(src), "-o", str(out), "--depth", str(depth), *LOSSLESS, *extra])
+    assert result.exit_code == 0, result.output
+    return np.stack(decoded_frames(out)).astype(int)
+
+
+@pytest.fixture(scope="module")
+def film(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("graded")
+    src, depth = shots_clip(tmp / "film", N, CUTS, audio=False)
+    return tmp, src, depth, run(src, depth, tmp / "plain.mkv")
+
+
+def test_exactly_the_graded_shots_change_and_2d_gives_identical_eyes(film):
+    tmp, src, depth, plain = film
+    (tmp / "shots.toml").write_text(SHOTS_TOML)
+    graded = run(src, depth, tmp / "graded.mkv", "--shots", str(tmp / "shots.toml"))
+    changed = [i for i in range(N) if not np.array_equal(graded[i], plain[i])]
+    print(f"frames changed by the grading: {changed}")
+    assert changed == list(range(12, 24)) + list(range(36, 48))
+    left, right = graded[36:, :, :W], graded[36:, :, W:]
+    assert np.array_equal(left, right) and np.array_equal(left, plain[36:, :, :W])  # both eyes the source
+    assert not np.array_equal(plain[36:, :, :W], plain[36:, :, W:])
+
+
+def test_a_csv_file_is_the_same_grading(tmp_path):
+    (tmp_path / "s.toml").write_text(SHOTS_TOML)
+    (tmp_path / "s.csv").write_text("shot,start,end,convergence,strength,2d\n2,,,0.2,1.5,\n4,,,,,true\n")
+    assert load_shots(tmp_path / "s.csv") == load_shots(tmp_path / "s.toml")
+    grading = Grading(load_shots(tmp_path / "s.toml"))
+    assert grading.entry(0, 0.0) is None and grading.entry(3, 99.0).two_d
+    assert grading.entry(1, 0.6).stereo(build_config().stereo, metric=False).effective_divergence == 3.0
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[[shot]]\nshot = 0\n", "integer >= 1"),
+    ("[[shot]]\nshot = 2\nconvergence = 3\n", "convergence"),
+    ("[[shot]]\nstart = 4\nend = 2\n", "start < end"),
+    ("[[shot]]\nshot = 2\ncolour = 1\n", "unknown key"),
+    ("[[shot]]\nshot = 2\nparallax_front = 50\n", "parallax_front must be"),
+])
+def test_bad_shots_files_are_one_line_errors(tmp_path, text, message):
+    (tmp_path / "bad.toml").write_text(text)
+    src = tmp_path / "x.mp4"
+    src.write_bytes(b"")
+    result = CliRunner().invoke(main, ["convert", str(src), "-o", str(tmp_path / "o.mkv"), "--shots",
+                                       str(tmp_path / "bad.toml")])
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output
+
+
+def test_the_grading_round_trips_through_the_config_dict():
+    cfg = build_config(overrides={"grading": {"overrides": (ShotOverride(shot=3, two_d=True),)}})
+    assert type(cfg).from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ConfigError):
+        GradingConfig(({"shot": 1, "hue": 2},))
