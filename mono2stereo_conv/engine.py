@@ -283,9 +283,9 @@ class _Conversion:
             if self.cfg.depth.source == "file":
                 validate_depth_input(self.cfg.depth.path, reader.info, plan.outputs)
             self.converter.load()  # missing weights fail here, before anything is written
-            manifest = Manifest.open(self.src, self.dst, self.cfg, resume=resume)
+            manifest = Manifest.open(self.src, self.dst, self.cfg, resume=resume, regrade=True)
             self.made_work = True
-            report.resumed_from = manifest.next_index
+            report.resumed_from = manifest.gaps()[0][0] if manifest.segments else 0
             total = self._encode(reader, plan, manifest)
         finally:
             reader.close()
@@ -294,53 +294,77 @@ class _Conversion:
             raise InputError(f"{self.src}: no frame could be decoded"
                              + (f" ({reader.decode_errors[0]})" if reader.decode_errors else ""))
         report.status, warnings, report.message = completeness(reader, total)
-        report.warnings = list(reader.info.warnings) + list(plan.warnings) + warnings + self.converter.notices()
+        report.warnings = (list(reader.info.warnings) + list(plan.warnings) + warnings + self.converter.notices()
+                           + ([manifest.notice] if manifest.notice else []))
         source = str(self.src) if isinstance(reader, VideoReader) else None
         report.warnings += write_output(manifest.segment_paths(), source, plan, self.cfg,
                                         partial=report.status == "partial")
         if not keep_work:
             manifest.remove()
 
-    def _frames(self, reader, manifest: Manifest) -> Iterator[Frame]:
-        start = manifest.next_index
+    def _frames(self, reader, start: int, start_pts: int | None) -> Iterator[Frame]:
         if isinstance(reader, ImageReader):
             for f in reader.frames(start_index=start):
                 f.pts, f.time_base = f.index, IMAGE_TIME_BASE
                 yield f
         else:
-            yield from reader.frames(start_pts=manifest.resume_pts, start_index=start, high_bit_depth=self.deep)
+            yield from reader.frames(start_pts=start_pts, start_index=start, high_bit_depth=self.deep)
 
     def _encode(self, reader, plan: OutputPlan, manifest: Manifest) -> int:
-        """Decode, convert, pack and encode every frame not yet in a finished segment; returns the frame total."""
-        conv, out = self.converter, self.cfg.output
-        frames = self._frames(reader, manifest)
+        """Decode, convert, pack and encode every frame not yet in a finished segment (the frame ranges of
+        :meth:`Manifest.gaps`: the end of an interrupted run, and the shots a changed grading touches); returns
+        the frame total."""
+        gaps = manifest.gaps()
+        done = sum(s.count for s in manifest.segments)
+        bar = self._progress_bar(reader.info.frame_count, done)
+        try:
+            total = 0
+            for first, first_pts, state, end in gaps:
+                total = self._encode_range(reader, plan, manifest, (first, first_pts, state, end), bar)
+        finally:
+            bar.close()
+        return total
+
+    def _encode_range(self, reader, plan: OutputPlan, manifest: Manifest, gap, bar) -> int:
+        """Convert the frames [first, end) of one gap, starting from the state after the frame before it."""
+        from .grading import frame_time, shot_spans
+
+        first, first_pts, state, end = gap
+        conv, out, fps = self.converter, self.cfg.output, reader.info.fps
+        frames = self._frames(reader, first, first_pts)
         head = next(frames, None)  # its time lets a depth file seek to the resume point
-        conv.start(reader.info, resume_index=manifest.next_index, resume_time=head.exact_time if head else None)
+        conv.start(reader.info, resume_index=first, resume_time=head.exact_time if head else None)
         frames = itertools.chain([head], frames) if head is not None else frames
-        writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, len(manifest.segments),
-                               manifest.add)
+        written: list[tuple[int, int, float]] = []  # (index, shot, time) of the frames in the open segment
+
+        def finished(segment) -> None:
+            last = segment.first_index + segment.count
+            manifest.add(segment, shot_spans([f for f in written if segment.first_index <= f[0] < last]))
+            written[:] = [f for f in written if f[0] >= last]
+
+        writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, manifest.next_number, finished)
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
-            for item in conv.process(frames, manifest.resume_state):
+            for item in conv.process(frames, state):
+                if end is not None and item.index >= end:
+                    return
                 if self.rows is not None:
                     from .script import frame_row
 
-                    self.rows.append(frame_row(item, reader.info.fps))
+                    self.rows.append(frame_row(item, fps))
                 yield item, conv.pictures(item, plan.layout, plan.encode)
 
-        total, state = manifest.next_index, None
-        bar = self._progress_bar(reader.info.frame_count, total)
+        total, last_state = first, None
         try:
             for item, images in background(produce(), depth=PREFETCH_FRAMES):
+                written.append((item.index, int(item.state["shots"]["shot"]), frame_time(item.frame, fps)))
                 writer.write(images, item.index, item.frame.pts, item.state)
-                total, state = total + 1, item.state
+                total, last_state = total + 1, item.state
                 bar.update(1)
-            writer.close(state)
+            writer.close(last_state)
         except BaseException:
             writer.abort()
             raise
-        finally:
-            bar.close()
         return total
 
     def _progress_bar(self, total: int | None, initial: int):

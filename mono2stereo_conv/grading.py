@@ -104,3 +104,47 @@ class Grading:
 def frame_time(frame, fps: float | None) -> float:
     """A frame's presentation time in seconds (its index at ``fps``, or 24, without a time stamp)."""
     return float(frame.exact_time) if frame.exact_time is not None else frame.index / (fps or 24.0)
+
+
+def _touches(item: ShotOverride, shot: int, span: tuple[float, float]) -> bool:
+    """Whether ``item`` applies to some frame of ``shot`` (1-based), whose frames lie within ``span`` seconds."""
+    return item.shot == shot if item.shot is not None else item.start <= span[1] and span[0] < item.end
+
+
+def regraded_segments(segments: list[dict], spans: dict[str, list[float]], before: GradingConfig,
+                      after: GradingConfig) -> tuple[list[dict], list[int]]:
+    """The finished segments (manifest entries with ``shots``) that a change of the grading from ``before`` to
+    ``after`` leaves as they are: none of their shots has a different list of entries touching it. ``spans``:
+    {shot: [first time, last time]} of every frame converted so far (the last shot reaches to the end of the
+    film). A shot's stages reset at its cuts, so an entry changes its whole shot and nothing else (a time-range
+    entry its whole shot too: the rate limits ramp within the shot). Segments without ``shots`` are not kept.
+    Returns (the kept segments, the changed shots numbered from 1)."""
+    last = max((int(shot) for shot in spans), default=-1)
+    film = {int(shot): (first, float("inf") if int(shot) == last else end) for shot, (first, end) in spans.items()}
+
+    def entries(grading: GradingConfig, shot: int) -> list[ShotOverride]:
+        return [item for item in grading.overrides if _touches(item, shot + 1, film[shot])]
+
+    changed = {shot for shot in film if entries(before, shot) != entries(after, shot)}
+    kept = [seg for seg in segments if "shots" in seg and not {s for s, _, _ in seg["shots"]} & changed]
+    return kept, sorted(shot + 1 for shot in changed)
+
+
+def merge_spans(spans: dict[str, list[float]], shots: list[list]) -> dict[str, list[float]]:
+    """``spans`` ({shot: [first, last]} seconds, JSON keys) widened by a segment's ``shots`` entries."""
+    out = {k: list(v) for k, v in spans.items()}
+    for shot, first, last in shots:
+        span = out.setdefault(str(shot), [first, last])
+        span[0], span[1] = min(span[0], first), max(span[1], last)
+    return out
+
+
+def shot_spans(frames: list[tuple[int, int, float]]) -> list[list]:
+    """[[shot, first time, last time], ...] of (index, shot, time) frame entries, in order."""
+    spans: list[list] = []
+    for _, shot, time_s in frames:
+        if spans and spans[-1][0] == shot:
+            spans[-1][2] = time_s
+        else:
+            spans.append([shot, time_s, time_s])
+    return spans

@@ -90,3 +90,45 @@ def test_the_grading_round_trips_through_the_config_dict():
     assert type(cfg).from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     with pytest.raises(ConfigError):
         GradingConfig(({"shot": 1, "hue": 2},))
+
+
+def _cmd(src, dst, depth, shots, *extra, slow=False):
+    runner = [str(Path(__file__).with_name("slow_convert.py"))] if slow else ["-m", "mono2stereo_conv.cli"]
+    return [sys.executable, *runner, "convert", str(src), "-o", str(dst), "--depth", str(depth), "--shots", str(shots),
+            *LOSSLESS, *extra]
+
+
+def test_an_edit_then_resume_after_kill_converts_the_edited_shots_again(film):
+    tmp, src, depth, plain = film
+    v1, v2 = tmp / "v1.toml", tmp / "v2.toml"
+    v1.write_text(SHOTS_TOML)
+    v2.write_text(SHOTS_TOML.replace("convergence = 0.2", "convergence = 0.9"))  # shot 2 graded anew
+    ref = {}
+    for name, shots in (("v1", v1), ("v2", v2)):
+        subprocess.run(_cmd(src, tmp / f"ref_{name}.mkv", depth, shots), check=True, capture_output=True)
+        ref[name] = np.stack(decoded_frames(tmp / f"ref_{name}.mkv")).astype(int)
+    assert not np.array_equal(ref["v1"][12:24], ref["v2"][12:24]) and np.array_equal(ref["v1"][24:], ref["v2"][24:])
+    shots = tmp / "edited.toml"
+    shots.write_text(SHOTS_TOML)
+    dst = tmp / "edited.mkv"
+    proc = subprocess.Popen(_cmd(src, dst, depth, shots, slow=True), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    manifest = tmp / ".edited.mkv.m2s-work" / "manifest.json"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        try:
+            if len(json.loads(manifest.read_text())["segments"]) >= 5:  # shots 1, 2 and half of 3
+                break
+        except (OSError, json.JSONDecodeError, KeyError):
+            pass
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = json.loads(manifest.read_text())["segments"]
+    assert 5 <= len(done) < 8 and not dst.exists()
+    shots.write_text(v2.read_text())  # the edit
+    r = subprocess.run(_cmd(src, dst, depth, shots, "--resume"), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    print(r.stdout, r.stderr)
+    assert f"2 of {len(done)} finished segment(s) converted again (shot(s) 2)" in r.stderr
+    out = np.stack(decoded_frames(dst)).astype(int)
+    assert np.array_equal(out, ref["v2"])  # one grading, never two spliced
