@@ -126,17 +126,60 @@ def summary_text(shots: list[dict], cfg: ConvertConfig) -> str:
     return "\n".join(head + ["suggestions:"] + [f"  - {line}" for line in suggestions(shots, cfg)]) + "\n"
 
 
-def collect(items: Iterable, fps: float | None, progress=None) -> list[FrameRow]:
+def collect(items: Iterable, fps: float | None, progress=None, thumbs: Path | None = None) -> list[FrameRow]:
+    """The rows of ``items``; with ``thumbs``, the first frame of every shot as ``thumbs/shot_NNNN.jpg``."""
     rows = []
     for item in items:
         rows.append(frame_row(item, fps))
+        if thumbs is not None and (len(rows) == 1 or rows[-1].shot != rows[-2].shot):
+            save_thumbnail(item.frame.rgb, thumbs / f"shot_{rows[-1].shot + 1:04d}.jpg")
         if progress is not None:
             progress.update(1)
     return rows
 
 
+def save_thumbnail(rgb: np.ndarray, path: Path, width: int = 240) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    picture = Image.fromarray((rgb >> 8).astype(np.uint8) if rgb.dtype == np.uint16 else rgb)
+    picture.thumbnail((width, width))
+    picture.save(path, quality=85)
+
+
+def write_template(shots: list[dict], cfg: ConvertConfig, path: Path) -> None:
+    """A ``--shots`` file listing every shot with its start, thumbnail and today's values (a no-op as it is)."""
+    from .grading import Grading
+
+    s, grading = cfg.stereo, Grading(cfg.grading)
+    lines = ["# Per-shot grading for `m2s convert --shots shots.toml` (written by `m2s analyze`).",
+             "# Every shot with today's values: edit a value to grade that shot, delete the entries you leave alone.",
+             "# convergence: \"auto\" or 0..1 (0 = the shot's far end on the screen, 1 = its near end); strength: a",
+             "# factor on the depth; parallax_front/behind: limits in % of the width; floating_window: \"auto\" or",
+             "# \"off\"; 2d = true: both eyes the source. A time range instead of a shot: start = 12.5, end = 14.0.", ""]
+    for shot in shots:
+        entry = grading.entry(shot["shot"] - 1, shot["start_s"])
+
+        def today(key, film):
+            value = getattr(entry, key) if entry is not None else None
+            return film if value is None else value
+
+        convergence = today("convergence", s.convergence)
+        lines += ["[[shot]]", f"shot = {shot['shot']}  # from {shot['start_s']:.3f} s (frame {shot['first_frame']}), "
+                  f"{shot['frames']} frames; thumbs/shot_{shot['shot']:04d}.jpg",
+                  f"convergence = {json.dumps(convergence)}  # measured {shot['convergence']:.2f}",
+                  f"strength = {float(today('strength', 1.0))}  # uses {shot['budget_used_pct']:.0f} % of the "
+                  "depth budget",
+                  f"parallax_front = {float(today('parallax_front', s.parallax_front_pct))}",
+                  f"parallax_behind = {float(today('parallax_behind', s.parallax_behind_pct))}",
+                  f"floating_window = \"{today('floating_window', cfg.window.floating)}\"",
+                  f"2d = {'true' if entry is not None and entry.two_d else 'false'}", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
+
+
 def write_script(rows: list[FrameRow], cfg: ConvertConfig, folder: Path, title: str) -> dict[str, Path]:
-    """Write script.png, script.csv, script.json and summary.txt into ``folder``; returns their paths."""
+    """Write script.png, script.csv, script.json, summary.txt and the ``--shots`` template shots.toml into
+    ``folder``; returns their paths."""
     folder.mkdir(parents=True, exist_ok=True)
     shots = shot_table(rows, cfg)
     paths = {kind: folder / f"script.{kind}" for kind in ("png", "csv", "json")}
@@ -150,6 +193,8 @@ def write_script(rows: list[FrameRow], cfg: ConvertConfig, folder: Path, title: 
         "limits": {"front_pct": cfg.stereo.parallax_front_pct, "behind_pct": cfg.stereo.parallax_behind_pct},
         "shots": shots, "frames": [asdict(r) for r in rows]}, indent=1), encoding="utf-8")
     paths["txt"].write_text(summary_text(shots, cfg), encoding="utf-8")
+    paths["toml"] = folder / "shots.toml"
+    write_template(shots, cfg, paths["toml"])
     plot(rows, cfg, paths["png"], title)
     return paths
 
@@ -221,7 +266,7 @@ def analyze_file(src: Path, folder: Path, cfg: ConvertConfig, *, progress: bool 
         bar = tqdm(total=reader.info.frame_count, unit="frame", desc=f"analyze {src.name}", dynamic_ncols=True,
                    leave=False, disable=not progress)
         try:
-            rows = collect(conv.analyse(reader.frames()), reader.info.fps, bar)
+            rows = collect(conv.analyse(reader.frames()), reader.info.fps, bar, thumbs=folder / "thumbs")
         finally:
             bar.close()
     finally:

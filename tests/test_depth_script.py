@@ -85,3 +85,26 @@ def test_convert_report_writes_the_same_script_as_analyze(tmp_path):
     assert result.exit_code == 0, result.output
     analysed = list(csv.DictReader(open(tmp_path / "a" / "script.csv", encoding="utf-8")))
     assert converted == analysed and len(converted) == 40
+
+
+def test_the_template_lists_every_shot_and_is_a_no_op(tmp_path):
+    from media import decoded_frames
+
+    from mono2stereo_conv.grading import load_shots
+
+    src, depth = shots_clip(tmp_path / "film", 40, (14, 27), audio=False)
+    args = ["--depth", str(depth), "--no-progress"]
+    result = CliRunner().invoke(main, ["analyze", str(src), "-o", str(tmp_path / "s"), *args])
+    assert result.exit_code == 0, result.output
+    template = tmp_path / "s" / "shots.toml"
+    text = template.read_text()
+    assert "from 0.583 s (frame 14)" in text and "thumbs/shot_0003.jpg" in text
+    assert [o.shot for o in load_shots(template).overrides] == [1, 2, 3]
+    assert sorted(p.name for p in (tmp_path / "s" / "thumbs").iterdir()) == [f"shot_000{i}.jpg" for i in (1, 2, 3)]
+    lossless = ["--crf", "0", "--encoder-preset", "ultrafast"]
+    for name, extra in (("plain", []), ("templated", ["--shots", str(template)])):
+        result = CliRunner().invoke(main, ["convert", str(src), "-o", str(tmp_path / f"{name}.mkv"), *args, *lossless,
+                                           *extra])
+        assert result.exit_code == 0, result.output
+    a, b = decoded_frames(tmp_path / "plain.mkv"), decoded_frames(tmp_path / "templated.mkv")
+    assert len(a) == 40 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
