@@ -191,3 +191,26 @@ def test_driver_killed_then_resume_reuses_finished_units(cluster, tmp_path, pict
     resumed = dict(cluster_hooks.collect(pictures))
     assert len(resumed) == 48 - 8 * reused and resumed.items() <= single.items()
     assert_same_output(tmp_path / "single" / "film.mkv", out)
+
+
+def test_a_graded_film_with_the_floating_window_equals_the_single_process_run(cluster, tmp_path, pictures,
+                                                                                monkeypatch):
+    """--shots entries by shot number and the floating window's look-ahead and state across unit seams."""
+    import dataclasses
+
+    from mono2stereo_conv.config import GradingConfig, ShotOverride
+
+    src, depth = shots_clip(tmp_path / "film", 60, (9, 17, 47))
+    grading = GradingConfig((ShotOverride(shot=2, convergence=0.9, strength=1.5), ShotOverride(shot=3, two_d=True),
+                             ShotOverride(start=2.1, end=2.3, floating_window="off")))
+    cfg = dataclasses.replace(lossless_config(depth), grading=grading)
+    single = single_run(src, tmp_path / "single" / "film.mkv", cfg, pictures, monkeypatch)
+    out = tmp_path / "multi" / "film.mkv"
+    reports = convert_on_cluster(cfg, [(src, out)], "local:2", unit_frames=6, progress=False)
+    assert reports[0].status == "ok", reports[0].message
+    assert dict(cluster_hooks.collect(pictures)) == single
+    assert_same_output(tmp_path / "single" / "film.mkv", out)
+    frames = decoded_frames(out)
+    width = frames[0].shape[1] // 2
+    assert all(np.array_equal(f[:, :width], f[:, width:]) for f in frames[17:47])  # shot 3 is 2d
+    assert not np.array_equal(frames[5][:, :width], frames[5][:, width:])

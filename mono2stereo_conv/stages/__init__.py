@@ -5,7 +5,8 @@
       -> shots       (stages.shots:      ShotRecord       - shot index, cut flag)
       -> statistics  (stages.statistics: StatsRecord      - look-ahead, EMA-smoothed ScaleStats)
       -> mapping     (stages.mapping:    DisparityRecord  - pixel disparity of the output frame)
-      -> synthesis   (stages.synthesis:  StereoFrame      - left and right views)
+      -> window      (stages.window:     DisparityRecord  - floating-window widths in the state)
+      -> synthesis   (stages.synthesis:  StereoFrame      - left and right views; then the window's bands)
       -> pack        (layouts:           the encoder's pictures)
       -> encode      (io.segments)
 

@@ -5,8 +5,9 @@ or torch), and :func:`apply_window` masks numpy arrays and torch tensors with th
 
 Per frame and edge the target is the crossed disparity touching the edge plus a margin, capped; within a shot the
 width is the upper envelope of the targets with slope ``rate`` (it rises ahead of the content over a look-ahead of
-:func:`lookahead_frames`, releases at the same rate, never pops); a cut starts afresh. Geometry, the choice of eye
-and the reasoning: docs/floating-window.md.
+:func:`lookahead_frames`, releases at the same rate, never pops); a cut starts afresh. The left edge is masked in
+the left eye, the right edge in the right eye: with ``left[y, x] ~ right[y, x - d]`` a band of width w over the
+left eye's left edge gives the window's edge crossed disparity w (README, "The stereographer's controls").
 
 Resume: each record's ``state["window"]["last"]`` holds the [left, right] widths (pixels, float) of its frame.
 """
