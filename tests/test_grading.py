@@ -132,3 +132,20 @@ def test_an_edit_then_resume_after_kill_converts_the_edited_shots_again(film):
     assert f"2 of {len(done)} finished segment(s) converted again (shot(s) 2)" in r.stderr
     out = np.stack(decoded_frames(dst)).astype(int)
     assert np.array_equal(out, ref["v2"])  # one grading, never two spliced
+
+
+def test_the_torch_path_grades_as_numpy_does():
+    """Both backends: the scene of tests/test_floating_window.py with shot 1 regraded and shot 2 in 2d."""
+    from test_floating_window import SHOT_A, convert
+
+    grading = {"overrides": ({"shot": 1, "convergence": 0.8, "parallax_front": 1.5}, {"shot": 2, "two_d": True})}
+    numpy_outs, _ = convert(grading=grading)
+    torch_outs, _ = convert(grading=grading, synthesis={"backend": "torch"})
+    plain, _ = convert()
+    for a, b in zip(numpy_outs, torch_outs, strict=True):
+        assert np.abs(a.left.astype(int) - b.left.astype(int)).max() <= 1
+        assert np.abs(a.right.astype(int) - b.right.astype(int)).max() <= 1
+    assert all(np.array_equal(o.left, o.right) and np.array_equal(o.left, o.frame.rgb) for o in torch_outs[SHOT_A:])
+    assert all(o.disparity.max() <= 0.015 * o.disparity.shape[1] + 1e-4 for o in numpy_outs[:SHOT_A])
+    # convergence 0.8: the screen plane near the box, so the box stands less far in front than at the film's plane
+    assert max(o.disparity.max() for o in numpy_outs[:SHOT_A]) < max(o.disparity.max() for o in plain[:SHOT_A]) - 1
