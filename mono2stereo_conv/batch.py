@@ -227,13 +227,15 @@ def precheck(cfg: ConvertConfig, jobs: Sequence[Job], skip_existing: bool,
 
 
 def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = False, resume: bool = False,
-              progress: bool = True, on_report: Reporter | None = None) -> list[FileReport]:
+              progress: bool = True, on_report: Reporter | None = None,
+              report_script: bool = False) -> list[FileReport]:
     """Convert every (input, output) job with one loaded converter; returns every job's report.
 
     The jobs are prechecked (:func:`precheck`), then the models are loaded once (a
     :class:`~mono2stereo_conv.errors.WeightsError` propagates), then the files are converted in order, each report
     passed to ``on_report`` as it is known; an unexpected exception (a bug) fails its file, not the batch.
-    ``KeyboardInterrupt`` propagates (``resume=True`` continues).
+    ``KeyboardInterrupt`` propagates (``resume=True`` continues). ``report_script``: also write each film's depth
+    script beside its output (``convert_file``'s ``report_script``).
     """
     from tqdm.auto import tqdm
 
@@ -253,7 +255,8 @@ def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = 
     with tqdm(total=len(videos), unit="file", desc="batch", disable=not progress or len(videos) < 2) as bar:
         for src, dst in videos:
             try:
-                rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
+                rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress,
+                                   report_script=report_script)
             except Exception as exc:  # noqa: BLE001 - a bug met by one file does not stop the batch
                 rep = FileReport(input=str(src), outputs=[], status="failed", message=describe_unexpected(exc))
             reports.append(rep)

@@ -21,7 +21,9 @@ from .io.reader import Frame, SourceInfo
 from .io.segments import EncodeSettings
 from .layouts import Layout
 from .layouts import get as get_layout
+from .grading import Grading
 from .stages import DepthRecord, DepthStatistics, DisparityRecord, ShotDetector, StereoFrame
+from .stages.window import FloatingWindow, WindowMask
 
 __all__ = ["StereoConverter", "StereoFrame", "as_rgb_uint8"]
 
@@ -67,6 +69,7 @@ class StereoConverter:
         self._info: SourceInfo | None = None
         self._loaded = False
         self._backend: Backend | None = None
+        self._window: FloatingWindow | None = None  # the floating-window stage of the running video
 
     # -- set-up -----------------------------------------------------------------------------------------
     @property
@@ -134,13 +137,15 @@ class StereoConverter:
         return self.render(self.analyse(frames, state))
 
     def analyse(self, frames: Iterable[Frame], state: dict | None = None, *,
-                from_index: int = 0) -> Iterator[DisparityRecord]:
-        """The stateful half of :meth:`process`: depth -> shots -> statistics -> mapping (the comfort model's
-        rate limits carry state from frame to frame, so a unit's warm-up frames go through it too).
+                from_index: int = 0, first_shot: int = 0) -> Iterator[DisparityRecord]:
+        """The stateful half of :meth:`process`: depth -> shots -> statistics -> mapping -> floating window (the
+        comfort model's and the window's rate limits carry state from frame to frame, so a unit's warm-up frames
+        go through them too).
 
         Frames with a display index below ``from_index`` go through the depth source only (their records are
         dropped before the shot detector), so that a run starting mid-video can feed the source the same
-        batches as a run from the start.
+        batches as a run from the start. ``first_shot``: the film's number of the shot the frames start in
+        (a cluster unit), so that ``--shots`` entries by shot number find their shots.
         """
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
@@ -148,15 +153,21 @@ class StereoConverter:
         records = self.backend.depth_stage(self.depth_source)(frames)
         if from_index:
             records = (r for r in records if r.frame.index >= from_index)
-        return self._comfort(records, state, size)
+        return self._comfort(records, state, size, first_shot)
 
-    def _comfort(self, records: Iterable[DepthRecord], state: dict, size: tuple[int, int]) -> Iterator[DisparityRecord]:
-        """Shots -> statistics -> mapping of depth records, from ``state`` (a resume state, or {} afresh)."""
+    def _comfort(self, records: Iterable[DepthRecord], state: dict, size: tuple[int, int],
+                 first_shot: int = 0) -> Iterator[DisparityRecord]:
+        """Shots -> statistics -> mapping -> floating window of depth records, from ``state`` (a resume state, or
+        {} afresh); ``first_shot`` as in :meth:`analyse`."""
         cfg = self.config
-        records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"))(records)
+        records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"), first_shot)(records)
         records = DepthStatistics(cfg.temporal, state.get("statistics"),
                                   zero_percentile=cfg.stereo.zero_percentile)(records)
-        return self.backend.mapping_stage(cfg.stereo, size, state.get("mapping"))(records)
+        mapper = self.backend.mapping_stage(cfg.stereo, size, state.get("mapping"))
+        mapper.grading, mapper.fps = Grading(cfg.grading), self._info.fps
+        records = mapper(records)
+        self._window = FloatingWindow(cfg.window, cfg.stereo, self._info.fps, state.get("window"), cfg.grading)
+        return self._window(records)
 
     def process_stills(self, frames: Iterable[Frame]) -> Iterator[StereoFrame]:
         """Each frame is a picture of its own (photos): :meth:`process` with nothing carried between frames.
@@ -171,10 +182,15 @@ class StereoConverter:
             yield from self.render(self._comfort(iter([record]), {}, record.frame.rgb.shape[:2]))
 
     def render(self, records: Iterable[DisparityRecord]) -> Iterator[StereoFrame]:
-        """The per-frame half of :meth:`process`: synthesis (stateless but for the filler)."""
+        """The per-frame half of :meth:`process`: synthesis (stateless but for the filler) and the floating
+        window's bands (widths from the records' state)."""
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
-        return self.backend.synthesis_stage(self.config.stereo, self._filler)(records)
+        return WindowMask()(self.backend.synthesis_stage(self.config.stereo, self._filler)(records))
+
+    def notices(self) -> list[str]:
+        """What the user should know about the last video's stages (the floating window's cap)."""
+        return self._window.notices() if self._window is not None else []
 
     def eight_bit_reason(self) -> str | None:
         """Why this converter takes 8-bit frames only (None: the numpy path with the fast fill keeps uint16)."""

@@ -7,7 +7,6 @@ becomes click's ``default_map``, so ``m2s convert --preset NAME --help`` shows w
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import click
 from click.core import ParameterSource
@@ -45,6 +44,7 @@ CONFIG_KEYS = {
     "image_format": ("output", "image_format"), "image_quality": ("output", "image_quality"),
     # subtitles (mono2stereo_conv.subtitles)
     "subtitles": ("subtitles", "mode"), "subtitle_depth": ("subtitles", "depth"),
+    "floating_window": ("window", "floating"),
 }
 
 
@@ -166,6 +166,12 @@ _OPTIONS = [
              "dropped; auto: 3d where it applies, else copy."),
     _opt("--subtitle-depth", param="subtitle_depth", type=SUBTITLE_DEPTH,
         help="3d subtitles: auto (just in front of what each covers), screen, or a disparity in % of the width."),
+    _opt("--floating-window", param="floating_window", type=click.Choice(["auto", "off"]),
+        help="Black bands at the left/right edge (one eye each) where content in front of the screen touches the "
+             "frame edge, so that the frame stands in front of it."),
+    click.option("--shots", "shots", type=click.Path(), default=None,
+                 help="Per-shot grading (.toml or .csv; `m2s analyze` writes a template): convergence, strength, "
+                      "parallax limits, floating window or 2d per shot number or time range."),
 ]
 
 
@@ -185,6 +191,8 @@ _OPTIONS = [
 @click.option("--skip-existing", is_flag=True, help="Skip inputs whose output already exists.")
 @click.option("--resume", is_flag=True, help="Continue interrupted conversions where they stopped.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
+@click.option("--report", is_flag=True,
+              help="Also write each film's depth script (chart, CSV, JSON, summary) into OUTPUT-NAME.script/.")
 @click.option("--cluster", metavar="local[:N]|auto|HOST:PORT|ray://HOST:PORT",
               help="Run on Ray: files and the shot-aligned units of each film spread over workers (needs "
                    "mono2stereo-conv[cluster]; outputs on storage every node sees).")
@@ -193,8 +201,8 @@ _OPTIONS = [
 @click.option("--cpus-per-unit", type=click.FloatRange(min=0, min_open=True), default=1, show_default=True,
               help="With --cluster: CPUs each unit asks for (synthesis and encoding; on GPU nodes, cores / GPUs).")
 @click.pass_context
-def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
-            unit_frames, cpus_per_unit, **options):
+def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, report,
+            cluster, unit_frames, cpus_per_unit, **options):
     """Convert INPUTS (videos, photos, folders) to stereo 3D video, and photos to stereo photos."""
     from .. import batch
 
@@ -212,9 +220,12 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
         photos = [src for src, dst in plan.jobs if batch.is_photo_job(dst)]
         if photos:
             raise click.UsageError(f"{photos[0]}: --cluster converts videos; convert photos without --cluster")
+        if report:
+            raise click.UsageError("--report is not available with --cluster; run `m2s analyze` on the input")
         sys.exit(run_cluster(cfg, plan.jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
                              skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
+    sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                       report=report))
 
 
 def config_from_options(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
@@ -226,6 +237,14 @@ def config_from_options(ctx: click.Context, preset: str | None, options: dict) -
             raise click.BadParameter("--depth implies --depth-source file", param_hint="--depth")
         explicit["depth_source"] = "file"
     overrides: dict = {}
+    shots = explicit.pop("shots", None)
+    if shots:
+        from ..grading import load_shots
+
+        try:
+            overrides["grading"] = {"overrides": load_shots(shots).overrides}
+        except M2SError as exc:
+            raise click.BadParameter(str(exc), param_hint="--shots") from None
     for name, value in explicit.items():
         section, key = CONFIG_KEYS[name]
         if section is None:
@@ -238,13 +257,14 @@ def config_from_options(ctx: click.Context, preset: str | None, options: dict) -
         raise click.UsageError(str(exc)) from None
 
 
-def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool) -> int:
+def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool,
+              report: bool = False) -> int:
     """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code."""
     from ..batch import run_batch as run
 
     try:
         reports = run(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=progress,
-                      on_report=_print_report)
+                      on_report=_print_report, report_script=report)
     except M2SError as exc:
         click.echo(f"Error: {exc}", err=True)
         return USAGE_EXIT

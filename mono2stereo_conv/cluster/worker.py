@@ -171,7 +171,7 @@ def _encode_unit(converter: StereoConverter, reader, plan, unit: Unit, folder: P
     probe = make_probe(str(reader.info.path) if not isinstance(reader, ImageReader) else None, cfg, plan.container)
 
     def produce():
-        records = converter.analyse(unit_frames(reader, unit), state, from_index=start)
+        records = converter.analyse(unit_frames(reader, unit), state, from_index=start, first_shot=unit.shot_index)
         for item in converter.render(kept(records)):
             yield item, converter.pictures(item, plan.layout, plan.encode), probe.record(item) if probe else None
 
