@@ -112,7 +112,7 @@ def _busy_unit_workers() -> list[int]:
     pids = []
     for proc in Path("/proc").iterdir():
         try:
-            if proc.name.isdigit() and (proc / "cmdline").read_bytes().startswith(b"ray::_run_unit"):
+            if proc.name.isdigit() and (proc / "cmdline").read_bytes().startswith(b"ray::UnitWorker.unit"):
                 pids.append(int(proc.name))
         except OSError:
             continue

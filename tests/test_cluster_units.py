@@ -150,9 +150,9 @@ class FakeRay:
         return refs[:num_returns], refs[num_returns:]
 
     def get(self, ref):
-        return ref.fn(*ref.args)
+        return [self.get(r) for r in ref] if isinstance(ref, list) else ref.fn(*ref.args)
 
-    def cancel(self, ref):
+    def kill(self, actor):
         pass
 
 
@@ -285,8 +285,8 @@ def test_a_cluster_job_plans_in_parts_and_gives_the_single_run(tmp_path, monkeyp
         driver = ClusterDriver(FakeRay(), cfg, unit_frames=6, progress=False, keep_work=True, plan_parts=parts)
         submitted = []
         real_submit = driver._submit
-        monkeypatch.setattr(driver, "_submit", lambda ref, job, kind, number=-1: (submitted.append(kind),
-                                                                                  real_submit(ref, job, kind, number)))
+        monkeypatch.setattr(driver, "_submit", lambda fn, args, job, kind, number=-1: (
+            submitted.append(kind), real_submit(fn, args, job, kind, number)))
         report = driver.run([(src, out)])[0]
         assert report.status == "ok", report.message
         plans[parts] = json.loads((out.parent / ".film.mkv.m2s-work" / "plan.json").read_text())

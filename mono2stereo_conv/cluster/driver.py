@@ -1,8 +1,10 @@
-"""The driver of a cluster job: plans every file, spreads the units over Ray workers, verifies seams, joins.
+"""The driver of a cluster job: plans every file, streams the units to long-lived workers, verifies seams, joins.
 
-Per file, as Ray tasks: a decode-only planning pass (:func:`plan_part`, in ``plan_parts`` time ranges decoded in
-parallel and joined by :func:`join_plan`; one pass, :func:`plan_file`, when they do not join), one task per unit
-(:func:`~.worker.convert_unit`; a killed worker's unit is re-run by Ray's task retry), and the final join
+The work runs on a pool of :class:`~.worker.UnitWorker` Ray actors, one per GPU (or CPU slot without a model),
+each loading the models once for the whole job and handed one piece of work at a time (:class:`WorkerPool`; a
+killed worker is restarted by Ray and its piece retried). Per file: a decode-only planning pass
+(:func:`plan_part`, in ``plan_parts`` time ranges decoded in parallel and joined by :func:`join_plan`; one pass,
+:func:`plan_file`, when they do not join), one piece per unit (:func:`~.worker.convert_unit`), and the final join
 (:func:`~mono2stereo_conv.io.join.join_segments` over every unit's segments, in order). The driver only
 submits, waits and bookkeeps; the work folder beside each output (``Manifest.open``) holds ``plan.json``, the
 unit entries and the segments, on storage every node sees. A re-run with ``resume`` reuses the plan and every
@@ -14,25 +16,28 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import ConvertConfig
 from ..engine import FileReport, completeness_of, output_plan_for, validate_paths, write_output
-from ..errors import InputError, M2SError
+from ..errors import ConfigError, InputError, M2SError
 from ..manifest import Manifest
 from ..planner import output_paths
 from ..util import replace_durably
 from .units import Unit, scan, scan_ranges, units_of_scan
-from .worker import UnitResult, convert_unit, read_entry, segment_paths
+from .worker import UnitResult, UnitWorker, convert_unit, read_entry, segment_paths
 
 log = logging.getLogger(__name__)
 PLAN_VERSION = 2
 DEFAULT_UNIT_FRAMES = 1200
 PLAN_PART_FRAMES = 3000  # the planning pass is cut into time ranges of about this many frames
 POLL_SECONDS = 0.5
+TASK_RETRIES = 3  # a piece of work whose worker died is retried this often (on the restarted worker)
 
 
 # -- what the workers run ------------------------------------------------------------------------------------
@@ -129,6 +134,68 @@ def unit_resources(cfg: ConvertConfig, cluster_gpus: float, cpus_per_unit: float
     return {"num_cpus": cpus_per_unit, "num_gpus": 1 if gpu else 0}
 
 
+def pool_size(ray, resources: dict) -> int:
+    """How many workers asking for ``resources`` fit on the cluster's live nodes (a worker lives on one node)."""
+    nodes = getattr(ray, "nodes", None)
+    capacities = ([n.get("Resources", {}) for n in nodes() if n.get("Alive")] if nodes
+                  else [ray.cluster_resources()])
+    asked = [(key, amount) for key, amount in (("CPU", resources["num_cpus"]), ("GPU", resources["num_gpus"]))
+             if amount]
+    return sum(min(math.floor(node.get(key, 0) / amount + 1e-9) for key, amount in asked) for node in capacities)
+
+
+class WorkerPool:
+    """Long-lived :class:`~.worker.UnitWorker` actors, each handed one piece of work at a time from a queue on
+    the driver (work streams to whichever worker is free). A worker process that dies is restarted by Ray and the
+    piece it held is retried (``TASK_RETRIES`` times); :meth:`close` ends the workers and frees their memory."""
+
+    def __init__(self, ray, size: int, resources: dict):
+        self.ray = ray
+        actor = ray.remote(max_restarts=-1, max_task_retries=TASK_RETRIES)(UnitWorker)
+        self.workers = [actor.options(**resources, scheduling_strategy="SPREAD").remote() for _ in range(size)]
+        self.idle = list(self.workers)
+        self.queue: deque = deque()  # (method, fn, args, tag)
+        self.running: dict = {}  # ObjectRef -> (worker, tag)
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.queue or self.running)
+
+    def submit(self, method: str, fn: Callable, args: tuple, tag) -> None:
+        """Queue ``fn(*args)`` to run as the worker's ``method`` (``call`` or ``unit``); ``tag`` comes back."""
+        self.queue.append((method, fn, args, tag))
+        self._dispatch()
+
+    def drop(self, keep: Callable[[object], bool]) -> None:
+        """Forget the queued work whose tag ``keep`` refuses (work already running finishes and is ignored)."""
+        self.queue = deque(item for item in self.queue if keep(item[3]))
+
+    def wait(self, timeout: float) -> list[tuple[object, object]]:
+        """(tag, ObjectRef) of the work that finished within ``timeout`` seconds; its workers take the next."""
+        ready, _ = self.ray.wait(list(self.running), num_returns=1, timeout=timeout)
+        done = []
+        for ref in ready:
+            worker, tag = self.running.pop(ref)
+            self.idle.append(worker)
+            done.append((tag, ref))
+        self._dispatch()
+        return done
+
+    def _dispatch(self) -> None:
+        while self.idle and self.queue:
+            method, fn, args, tag = self.queue.popleft()
+            worker = self.idle.pop(0)
+            self.running[getattr(worker, method).remote(fn, *args)] = (worker, tag)
+
+    def stats(self) -> list[dict]:
+        """Each worker's :meth:`~.worker.UnitWorker.stats` (of its current process)."""
+        return self.ray.get([w.stats.remote() for w in self.workers])
+
+    def close(self) -> None:
+        for worker in self.workers:
+            self.ray.kill(worker)
+
+
 # -- the driver ----------------------------------------------------------------------------------------------
 @dataclass
 class _Job:
@@ -160,7 +227,7 @@ class ClusterDriver:
         cfg: the validated settings (paths in it are made absolute: workers may run elsewhere).
         resume: reuse the plans and finished units of interrupted jobs.
         unit_frames: about this many frames per unit.
-        cpus_per_unit: CPUs each unit task asks Ray for.
+        cpus_per_unit: CPUs each worker asks Ray for (with one GPU when a model runs on a GPU cluster).
         plan_parts: how many time ranges the planning pass of each file is decoded in, in parallel, spread over the
             nodes (None: one per ``PLAN_PART_FRAMES`` frames, at most one per node of the cluster).
         on_report: called with each file's :class:`FileReport` as it finishes.
@@ -177,17 +244,30 @@ class ClusterDriver:
         self.resume, self.skip_existing, self.unit_frames = resume, skip_existing, unit_frames
         self.show_progress, self.on_report, self.keep_work = progress, on_report or (lambda r: None), keep_work
         self.resources = unit_resources(self.cfg, ray.cluster_resources().get("GPU", 0), cpus_per_unit)
+        self.workers = pool_size(ray, self.resources)
+        if self.workers < 1:
+            raise ConfigError(f"no node of the cluster has the {self.resources['num_cpus']:g} CPU(s)"
+                              + (" and the GPU" if self.resources["num_gpus"] else "") + " a worker asks for "
+                              "(see --cpus-per-unit)")
         self.plan_parts = plan_parts
-        self._plan_fn = ray.remote(num_cpus=1)(plan_file)
-        self._part_fn = ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(plan_part)
-        self._unit_fn = ray.remote(max_retries=3, retry_exceptions=False)(_run_unit).options(**self.resources)
-        self._join_fn = ray.remote(num_cpus=1)(_join)
-        self._progress = ray.remote(num_cpus=0)(_Progress).remote()
-        self._pending: dict = {}  # ObjectRef -> (job, kind, unit number)
+        self.worker_stats: list[dict] = []  # after :meth:`run`: each worker's model loads and units
         self._frames_total = self._frames_reused = 0
 
     def run(self, jobs: Sequence[tuple[Path, Path]]) -> list[FileReport]:
-        """Convert every job; returns the reports in job order."""
+        """Convert every job on a pool of long-lived workers; returns the reports in job order."""
+        self._progress = self.ray.remote(num_cpus=0)(_Progress).remote()
+        self.pool = WorkerPool(self.ray, self.workers, self.resources)
+        try:
+            return self._run(jobs)
+        finally:
+            try:
+                self.worker_stats = self.pool.stats()
+                loads = [s for stats in self.worker_stats for s in stats["load_seconds"]]
+                log.info("%d worker(s) loaded the models %d time(s) in %.1f s", self.workers, len(loads), sum(loads))
+            finally:
+                self.pool.close()
+
+    def _run(self, jobs: Sequence[tuple[Path, Path]]) -> list[FileReport]:
         from tqdm.auto import tqdm
 
         reports: list[FileReport | None] = [None] * len(jobs)
@@ -198,7 +278,7 @@ class ClusterDriver:
                 if isinstance(job, FileReport):
                     reports[i] = job
                     self.on_report(job)
-            while self._pending:
+            while self.pool.busy:
                 for job in self._wait():
                     reports[job.index] = job.report
                     self.on_report(job.report)
@@ -236,11 +316,11 @@ class ClusterDriver:
     def _submit_plan(self, job: _Job) -> None:
         ranges = plan_ranges(job.src, self.cfg, self.plan_parts, _node_count(self.ray))
         if len(ranges) == 1:
-            self._submit(self._plan_fn.remote(str(job.src), self.cfg, self.unit_frames), job, "plan")
+            self._submit(plan_file, (str(job.src), self.cfg, self.unit_frames), job, "plan")
             return
         job.parts = [None] * len(ranges)
         for number, (start, end) in enumerate(ranges):
-            self._submit(self._part_fn.remote(str(job.src), self.cfg, start, end), job, "part", number)
+            self._submit(plan_part, (str(job.src), self.cfg, start, end), job, "part", number)
 
     def _joined(self, job: _Job) -> None:
         """Every planning part is in: the plan, or one pass of the whole file when the parts do not join."""
@@ -248,7 +328,7 @@ class ClusterDriver:
         job.parts = []
         if plan is None:
             log.info("%s: the planning parts do not join; planning in one pass", job.src)
-            self._submit(self._plan_fn.remote(str(job.src), self.cfg, self.unit_frames), job, "plan")
+            self._submit(plan_file, (str(job.src), self.cfg, self.unit_frames), job, "plan")
         else:
             self._planned(job, plan, fresh=True)
 
@@ -282,12 +362,11 @@ class ClusterDriver:
             self._verify(job)
 
     def _submit_unit(self, job: _Job, unit: Unit, state: dict | None, kind: str) -> None:
-        ref = self._unit_fn.remote(str(job.src), str(job.dst), self.cfg, unit.to_dict(), str(job.work), state,
-                                   self._progress, f"{job.index}:{unit.number}")
-        self._submit(ref, job, kind, unit.number)
+        self._submit(_run_unit, (str(job.src), str(job.dst), self.cfg, unit.to_dict(), str(job.work), state,
+                                 self._progress, f"{job.index}:{unit.number}"), job, kind, unit.number)
 
-    def _submit(self, ref, job: _Job, kind: str, number: int = -1) -> None:
-        self._pending[ref] = (job, kind, number)
+    def _submit(self, fn: Callable, args: tuple, job: _Job, kind: str, number: int = -1) -> None:
+        self.pool.submit("unit" if kind in ("unit", "reseed") else "call", fn, args, (job, kind, number))
 
     def _verify(self, job: _Job) -> None:
         """Walk the seams in order; a unit whose warm-up missed its predecessor's state is re-run from it."""
@@ -302,19 +381,18 @@ class ClusterDriver:
                     return
             job.verified += 1
         paths = [str(p) for n in range(len(job.units)) for p in segment_paths(job.work, job.results[n])]
-        self._submit(self._join_fn.remote(paths, str(job.src), str(job.dst), self.cfg,
-                                          job.plan["status"] == "partial"), job, "join")
+        self._submit(_join, (paths, str(job.src), str(job.dst), self.cfg, job.plan["status"] == "partial"),
+                     job, "join")
 
     # -- events ------------------------------------------------------------------------------------------
     def _wait(self) -> list[_Job]:
         """Handle what finished within one poll; returns the jobs that completed (or failed)."""
-        ready, _ = self.ray.wait(list(self._pending), num_returns=1, timeout=POLL_SECONDS)
+        ready = self.pool.wait(POLL_SECONDS)
         done = self.ray.get(self._progress.total.remote())
         self._bar.n = min(self._bar.total, done + self._frames_reused)
         self._bar.refresh()
         finished = []
-        for ref in ready:
-            job, kind, number = self._pending.pop(ref)
+        for (job, kind, number), ref in ready:
             if job.failed:
                 continue
             try:
@@ -357,10 +435,7 @@ class ClusterDriver:
 
     def _fail(self, job: _Job, exc: BaseException) -> None:
         job.failed = True
-        for ref, (other, _, _) in list(self._pending.items()):
-            if other is job:
-                self.ray.cancel(ref)
-                del self._pending[ref]
+        self.pool.drop(lambda tag: tag[0] is not job)
         cause = getattr(exc, "cause", None) or exc
         job.report.message = str(cause) if isinstance(cause, M2SError) else f"{type(cause).__name__}: {cause}"
         job.report.seconds = time.perf_counter() - job.started

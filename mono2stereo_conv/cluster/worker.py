@@ -1,6 +1,7 @@
 """Converting one work unit into segments: what a cluster worker runs (plain Python, no Ray here).
 
-A unit's segments go to ``<work folder>/unit_NNNNN/`` and its manifest entry to
+A worker (:class:`UnitWorker`, a long-lived Ray actor per GPU or CPU slot) keeps the loaded converter of the
+job's settings for every unit it converts: the models load once per worker for the whole job. A unit's segments go to ``<work folder>/unit_NNNNN/`` and its manifest entry to
 ``<work folder>/units/unit_NNNNN.json``; the entry is written (atomically, after every segment is durable) only
 when the unit is complete, so an entry always names complete segments. A re-run of a unit (a retried task, a
 resumed job) starts by clearing the unit's folder.
@@ -12,6 +13,7 @@ import dataclasses
 import json
 import os
 import shutil
+import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +33,8 @@ from .units import Unit
 PREFETCH_FRAMES = 3
 PROGRESS_EVERY = 8  # frames between two progress reports
 
-_CONVERTERS: dict[tuple, StereoConverter] = {}  # per worker process: models load once, reused by every unit
+_CONVERTERS: dict[tuple, StereoConverter] = {}  # per worker process: the last settings' loaded converter
+LOAD_SECONDS: list[float] = []  # per worker process: the time of each converter load
 
 
 @dataclass
@@ -82,13 +85,40 @@ def segment_paths(work: Path, result: UnitResult) -> list[Path]:
 
 
 def converter_for(cfg: ConvertConfig) -> StereoConverter:
-    """One loaded converter per settings and visible GPU in this process."""
+    """The loaded converter of ``cfg`` in this process: loaded on first use and kept while the settings stay the
+    same (other settings replace it, so that one model at a time holds the worker's GPU memory)."""
     key = (settings_key(cfg), cfg.depth.path, os.environ.get("CUDA_VISIBLE_DEVICES"))
     if key not in _CONVERTERS:
+        _CONVERTERS.clear()
+        started = time.perf_counter()
         converter = StereoConverter(cfg)
         converter.load()
+        LOAD_SECONDS.append(time.perf_counter() - started)
         _CONVERTERS[key] = converter
     return _CONVERTERS[key]
+
+
+class UnitWorker:
+    """A long-lived worker process (the driver makes it a Ray actor): runs the job's planning passes, units and
+    joins one at a time, its converter loaded once (:func:`converter_for`) and reused by every unit."""
+
+    def __init__(self) -> None:
+        self.units = 0
+
+    def call(self, fn: Callable, *args):
+        """``fn(*args)``: one piece of work the driver hands over (a function of :mod:`.driver`)."""
+        return fn(*args)
+
+    def unit(self, fn: Callable, *args):
+        """``fn(*args)``, a unit (counted)."""
+        result = fn(*args)
+        self.units += 1
+        return result
+
+    def stats(self) -> dict:
+        """This process's converter loads (their seconds) and units converted since it started."""
+        return {"pid": os.getpid(), "loads": len(LOAD_SECONDS), "load_seconds": list(LOAD_SECONDS),
+                "units": self.units}
 
 
 def unit_frames(reader, unit: Unit) -> Iterator[Frame]:
