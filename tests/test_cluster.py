@@ -1,6 +1,7 @@
 """Conversion on a local Ray cluster equals the single-process conversion, also after killed workers and drivers.
 
-One loopback-only Ray instance (2 CPUs) serves the whole module. Its workers are instrumented by
+One loopback-only Ray instance (2 CPUs, 2 declared GPUs: Ray schedules on them without the hardware, and the
+workers' ``auto`` device still resolves to the CPU) serves the whole module. Its workers are instrumented by
 tests/cluster_hooks.py: the pictures handed to the encoder are hashed (what the two runs encode is compared
 picture for picture), and depth can be slowed down so that a process can be killed mid-unit.
 """
@@ -25,7 +26,10 @@ import cluster_hooks  # noqa: E402
 from media import decoded_frames, packet_payloads, video_pts  # noqa: E402
 from shot_media import lossless_config, shots_clip  # noqa: E402
 
-from mono2stereo_conv.cluster import convert_on_cluster  # noqa: E402
+from tiny_specs import tiny_spec, write_tiny_weights  # noqa: E402
+
+from mono2stereo_conv.cluster import ClusterDriver, convert_on_cluster  # noqa: E402
+from mono2stereo_conv.config import build_config  # noqa: E402
 from mono2stereo_conv.engine import convert_file  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,12 +41,18 @@ def hashes(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def cluster(hashes):
+def model_env(tmp_path_factory):
+    """What the tiny StereoVGGT checkpoints need in every process: skip the released-size check, a merge cache."""
+    return {"M2S_SKIP_VERIFY": "1", "M2S_CACHE_DIR": str(tmp_path_factory.mktemp("cache"))}
+
+
+@pytest.fixture(scope="module")
+def cluster(hashes, model_env):
     os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # Ray's single-machine switch: loopback only
     env = {"PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")]), "M2S_TEST_HASH_DIR": str(hashes),
-           "OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1", "HF_HUB_OFFLINE": "1"}
+           "OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1", "HF_HUB_OFFLINE": "1", **model_env}
     runtime_env = {"env_vars": env, "worker_process_setup_hook": "cluster_hooks.setup"}
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
+    ray.init(num_cpus=2, num_gpus=2, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
     yield {"address": ray.get_runtime_context().gcs_address}
     ray.shutdown()
 
@@ -129,6 +139,15 @@ def _wait_for(predicate, timeout: float = 60.0, what: str = "condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def kill_one_mid_unit(work: Path, killed: list[int]) -> None:
+    """A unit with a finished segment and no entry yet is mid-unit: SIGKILL a worker running a unit then."""
+    _wait_for(lambda: any(not (work / "units" / f"{d.name}.json").exists() and any(d.glob("seg_*.mkv"))
+                          for d in work.glob("unit_*")), what="a unit in progress")
+    pid = _wait_for(_busy_unit_workers, what="a busy worker")[0]
+    os.kill(pid, signal.SIGKILL)
+    killed.append(pid)
+
+
 def test_a_worker_killed_mid_unit_costs_that_unit_only(cluster, tmp_path, pictures, monkeypatch):
     src, depth = shots_clip(tmp_path / "film", 40, (10, 20, 30))
     cfg = lossless_config(depth)
@@ -137,16 +156,7 @@ def test_a_worker_killed_mid_unit_costs_that_unit_only(cluster, tmp_path, pictur
     out = tmp_path / "multi" / "film.mkv"
     work = out.parent / ".film.mkv.m2s-work"
     killed = []
-
-    def kill_one_mid_unit():
-        # a unit with a finished segment and no entry yet is mid-unit; kill a worker running a unit then
-        _wait_for(lambda: any(not (work / "units" / f"{d.name}.json").exists() and any(d.glob("seg_*.mkv"))
-                              for d in work.glob("unit_*")), what="a unit in progress")
-        pid = _wait_for(_busy_unit_workers, what="a busy worker")[0]
-        os.kill(pid, signal.SIGKILL)
-        killed.append(pid)
-
-    killer = threading.Thread(target=kill_one_mid_unit)
+    killer = threading.Thread(target=kill_one_mid_unit, args=(work, killed))
     killer.start()
     reports = convert_on_cluster(cfg, [(src, out)], "local:2", unit_frames=10, progress=False)
     killer.join()
@@ -191,3 +201,70 @@ def test_driver_killed_then_resume_reuses_finished_units(cluster, tmp_path, pict
     resumed = dict(cluster_hooks.collect(pictures))
     assert len(resumed) == 48 - 8 * reused and resumed.items() <= single.items()
     assert_same_output(tmp_path / "single" / "film.mkv", out)
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    return write_tiny_weights(root / "weights"), tiny_spec(root / "specs", "stereovggt")
+
+
+def model_config(tiny_model):
+    """The tiny StereoVGGT model on the ``auto`` device (a GPU worker on a cluster with GPUs), lossless x264."""
+    weights, spec = tiny_model
+    return build_config(overrides={
+        "depth": {"source": "stereovggt", "pipeline": str(spec), "weights_dir": str(weights), "num_tokens": 64,
+                  "batch_size": 4},
+        "temporal": {"window": 3}, "device": "auto",
+        "output": {"codec": "libx264", "preset": "ultrafast", "crf": 0, "segment_frames": 4}})
+
+
+def _model_run(cfg, jobs, **kw) -> tuple[list, list[dict]]:
+    driver = ClusterDriver(ray, cfg, unit_frames=6, progress=False, **kw)
+    assert driver.resources == {"num_cpus": 1, "num_gpus": 1} and driver.workers == 2  # one worker per GPU
+    reports = driver.run(jobs)
+    assert all(r.status == "ok" for r in reports), [r.message for r in reports]
+    return reports, driver.worker_stats
+
+
+def test_the_model_loads_once_per_gpu_worker_for_a_film_and_for_a_batch(cluster, model_env, tiny_model, tmp_path,
+                                                                         pictures, monkeypatch):
+    for key, value in model_env.items():
+        monkeypatch.setenv(key, value)
+    cfg = model_config(tiny_model)
+    film = shots_clip(tmp_path / "film", 36, (6, 12, 18, 24, 30))[0]  # 6 units of 6 frames
+    clips = [shots_clip(tmp_path / f"clip{i}", 12, cuts)[0] for i, cuts in enumerate([(6,), (), (4, 9)])]
+    for sources in ([film], clips):
+        single = {}
+        for src in sources:
+            single.update(single_run(src, tmp_path / "single" / f"{src.stem}.mkv", cfg, pictures, monkeypatch))
+        jobs = [(src, tmp_path / "multi" / f"{src.stem}.mkv") for src in sources]
+        _, stats = _model_run(cfg, jobs)
+        assert dict(cluster_hooks.collect(pictures)) == single
+        for src in sources:
+            assert_same_output(tmp_path / "single" / f"{src.stem}.mkv", tmp_path / "multi" / f"{src.stem}.mkv")
+        assert sum(s["units"] for s in stats) >= (6 if sources == [film] else 3)
+        assert [s["loads"] for s in stats] == [1, 1] and all(s["units"] for s in stats), stats  # once per worker
+        assert sorted(s["gpu"] for s in stats) == ["0", "1"]  # each worker holds its own (declared) GPU
+
+
+def test_a_killed_gpu_worker_is_replaced_and_the_output_is_unchanged(cluster, model_env, tiny_model, tmp_path,
+                                                                     pictures, monkeypatch):
+    for key, value in model_env.items():
+        monkeypatch.setenv(key, value)
+    cfg = model_config(tiny_model)
+    src = shots_clip(tmp_path / "film", 36, (6, 12, 18, 24, 30))[0]
+    single = single_run(src, tmp_path / "single" / "film.mkv", cfg, pictures, monkeypatch)
+    (pictures / "slow").touch()
+    out = tmp_path / "multi" / "film.mkv"
+    killed: list[int] = []
+    killer = threading.Thread(target=kill_one_mid_unit, args=(out.parent / ".film.mkv.m2s-work", killed))
+    killer.start()
+    _, stats = _model_run(cfg, [(src, out)])
+    killer.join()
+    encoded = cluster_hooks.collect(pictures)
+    assert killed and len(encoded) > 36, "the killed unit was not converted again"
+    assert dict(encoded) == single
+    assert_same_output(tmp_path / "single" / "film.mkv", out)
+    assert killed[0] not in [s["pid"] for s in stats]  # the killed worker was replaced by a new process,
+    assert [s["loads"] for s in stats] == [1, 1]  # which loaded the model once too

@@ -116,9 +116,10 @@ class UnitWorker:
         return result
 
     def stats(self) -> dict:
-        """This process's converter loads (their seconds) and units converted since it started."""
+        """This process's converter loads (their seconds), units converted since it started, and its GPU (the
+        ``CUDA_VISIBLE_DEVICES`` Ray gave it; None: none)."""
         return {"pid": os.getpid(), "loads": len(LOAD_SECONDS), "load_seconds": list(LOAD_SECONDS),
-                "units": self.units}
+                "units": self.units, "gpu": os.environ.get("CUDA_VISIBLE_DEVICES")}
 
 
 def unit_frames(reader, unit: Unit) -> Iterator[Frame]:
