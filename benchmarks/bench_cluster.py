@@ -12,6 +12,12 @@ libx264 veryfast), all in this run on this machine:
    encode; ms per frame), the input of the README's projection.
 
     python benchmarks/bench_cluster.py [--frames 144] [--shots 6] [--unit-frames 24]
+
+``--loads [--before REV]``: instead, model loads per job, before (the code of git revision REV, default main,
+extracted to a temporary folder) and after (this tree), in one run: the tiny StereoVGGT model (tests/tiny_specs.py)
+on the ``auto`` device, a local Ray instance declaring 2 GPUs (no hardware: the workers resolve to the CPU), a
+job of a film of 8 units and 3 short files; every real ``StereoConverter.load`` in a worker is counted and timed
+by a setup hook, independently of the code under test.
 """
 
 from __future__ import annotations
@@ -127,12 +133,98 @@ def cluster_run(cfg, src: Path, dst: Path, workers: int, unit_frames: int) -> tu
     return seconds, json.loads((dst.parent / f".{dst.name}.m2s-work" / "plan.json").read_text())
 
 
+def _count_loads() -> None:
+    """Ray worker setup hook: append the seconds of every real converter load to ``$M2S_BENCH_LOADS/<pid>``."""
+    from mono2stereo_conv.converter import StereoConverter
+
+    real = StereoConverter.load
+
+    def load(self):
+        if self._loaded:
+            return real(self)
+        started = time.perf_counter()
+        real(self)
+        with open(Path(os.environ["M2S_BENCH_LOADS"]) / str(os.getpid()), "a") as fh:
+            fh.write(f"{time.perf_counter() - started}\n")
+
+    StereoConverter.load = load
+
+
+def loads_child(tree: Path, folder: Path) -> dict:
+    """One job on a fresh local Ray instance with ``tree``'s code; its converter loads."""
+    import ray
+
+    from mono2stereo_conv.cluster import ClusterDriver
+    from mono2stereo_conv.config import build_config
+
+    spec = json.loads((folder / "job.json").read_text())
+    loads = Path(tempfile.mkdtemp(prefix="loads_", dir=folder))
+    env = {"PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", "M2S_BENCH_LOADS": str(loads), "M2S_SKIP_VERIFY": "1",
+           "M2S_CACHE_DIR": str(folder / "cache"), "HF_HUB_OFFLINE": "1"}
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    ray.init(num_cpus=2, num_gpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": env, "worker_process_setup_hook": _count_loads})
+    try:
+        cfg = build_config(overrides=spec["config"])
+        out = Path(tempfile.mkdtemp(prefix="out_", dir=folder))
+        started = time.perf_counter()
+        reports = ClusterDriver(ray, cfg, unit_frames=spec["unit_frames"], progress=False).run(
+            [(src, out / f"{Path(src).stem}.mkv") for src in spec["inputs"]])
+        seconds = time.perf_counter() - started
+    finally:
+        ray.shutdown()
+    assert all(r.status == "ok" for r in reports), [r.message for r in reports]
+    times = [float(t) for f in loads.iterdir() for t in f.read_text().split()]
+    return {"job_s": round(seconds, 2), "worker_processes_that_loaded": len(list(loads.iterdir())),
+            "model_loads": len(times), "load_s_total": round(sum(times), 2),
+            "load_s_each": round(sum(times) / max(1, len(times)), 3)}
+
+
+def bench_loads(before: str) -> None:
+    import subprocess
+
+    from shot_media import shots_clip
+    from tiny_specs import tiny_spec, write_tiny_weights
+
+    root = Path(__file__).resolve().parents[1]
+    folder = Path(tempfile.mkdtemp(prefix="bench_loads_"))
+    old = folder / "before"
+    old.mkdir()
+    archive = subprocess.run(["git", "-C", str(root), "archive", before], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(old)], input=archive, check=True)
+    weights, spec = write_tiny_weights(folder / "weights"), tiny_spec(folder / "specs", "stereovggt")
+    inputs = [shots_clip(folder / "film", 96, range(12, 96, 12))[0]]  # 8 shots of 12 frames: 8 units
+    inputs += [shots_clip(folder / f"clip{i}", 24, (12,))[0] for i in range(3)]
+    config = {"depth": {"source": "stereovggt", "pipeline": str(spec), "weights_dir": str(weights),
+                        "num_tokens": 64, "batch_size": 4}, "temporal": {"window": 3}, "device": "auto",
+              "output": {"codec": "libx264", "preset": "ultrafast", "crf": 18}}
+    (folder / "job.json").write_text(json.dumps({"inputs": [str(p) for p in inputs], "config": config,
+                                                 "unit_frames": 12}))
+    result = {"job": "film of 96 frames (8 units of 12) + 3 files of 24 frames (2 units each), 64x48, tiny "
+                     "StereoVGGT, local Ray: 2 CPUs, 2 declared GPUs", "before_revision": before}
+    env = {**os.environ, "M2S_SKIP_VERIFY": "1", "M2S_CACHE_DIR": str(folder / "cache")}
+    for name, tree in (("before", old), ("after", root)):
+        run = subprocess.run([sys.executable, __file__, "--loads-child", str(tree), str(folder)], check=True,
+                             capture_output=True, text=True, env={**env, "PYTHONPATH": str(tree)})
+        result[name] = json.loads(run.stdout.strip().splitlines()[-1])
+    print(json.dumps(result, indent=1))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=144)
     ap.add_argument("--shots", type=int, default=6)
     ap.add_argument("--unit-frames", type=int, default=24)
+    ap.add_argument("--loads", action="store_true", help="model loads per job, before and after (see above)")
+    ap.add_argument("--before", default="main", help="with --loads: the git revision of 'before'")
+    ap.add_argument("--loads-child", nargs=2, metavar=("TREE", "FOLDER"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.loads_child:
+        print(json.dumps(loads_child(Path(args.loads_child[0]), Path(args.loads_child[1]))))
+        return
+    if args.loads:
+        bench_loads(args.before)
+        return
     from mono2stereo_conv.cluster.driver import plan_file
     from mono2stereo_conv.cluster.worker import segment_paths, UnitResult
     from mono2stereo_conv.config import build_config
