@@ -4,12 +4,16 @@ Public API (used by ``m2s convert``, the Ray driver and the Python API):
 
 * :func:`collect_inputs`: the videos of the named files and folders (a folder without videos is one image-sequence
   input); a folder scan skips hidden entries (work folders ``.NAME.m2s-work``, ``.NAME.partial.mkv``), the
-  batch's own output folder, and videos whose name ends with a layout tag this tool writes (earlier outputs).
+  batch's own output folder, videos whose name ends with a layout tag this tool writes (earlier outputs), and
+  depth files beside their video (``<stem>_depth.*``, ``<stem>.depth.*``).
 * :func:`plan_batch`: inputs + ``-o`` -> :class:`Batch` (jobs mirroring the input tree, one ``.mkv`` per input).
 * :func:`refuse_collisions`: two jobs never share an output: the later one (in job order) is refused with a line
   naming both, before anything is converted; so is a job whose output is another job's input.
 * :func:`precheck`: the jobs decided without converting (skipped, refused) and the ones left to convert.
 * :func:`run_batch`: convert the jobs with one loaded converter; :func:`exit_code`, :func:`summary_line`.
+* Depth as a reusable asset: :func:`plan_depth_batch` (``m2s depth``: ``<stem>.depth.mkv`` in the mirrored
+  tree), :func:`run_depth_batch`, and :func:`depth_configs` (``--depth DIR``: each input's depth found by its
+  mirrored relative path, or beside the input as ``<stem>_depth.*`` / ``<stem>.depth.*``).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ class Batch:
     jobs: list[Job]
     many: bool
     skipped: list[Path] = field(default_factory=list)
+    relative: list[Path] = field(default_factory=list)  # each job's input relative to the folder it was found in
 
 
 def output_tags() -> tuple[str, ...]:
@@ -80,12 +85,25 @@ def collect_inputs(inputs: Iterable[str | Path], recursive: bool = False, *,
             if _below(f.resolve(), excluded, root=p.resolve()):
                 continue
             (tagged if is_tagged_output(f, tags) else vids).append((f, rel))
+        vids, depths = _without_depth_files(vids)
+        tagged += depths
         if not vids and not tagged:
             items.append((p, Path(p.name)))  # an image sequence
         scanned = scanned or bool(vids or tagged)
         items.extend(vids)
         skipped.extend(f for f, _ in tagged)
     return items, scanned, skipped
+
+
+def _without_depth_files(vids: list[tuple[Path, Path]]) -> tuple[list, list]:
+    """(the videos, the depth files beside them: ``<stem>_depth.*`` / ``<stem>.depth.*`` next to a video ``<stem>.*``,
+    which are not inputs)."""
+    stems = {(f.parent, f.stem) for f, _ in vids}
+
+    def is_depth(f: Path) -> bool:
+        return any(f.stem.endswith(end) and (f.parent, f.stem[:-len(end)]) in stems for end in ("_depth", DEPTH_SUFFIX))
+
+    return [v for v in vids if not is_depth(v[0])], [v for v in vids if is_depth(v[0])]
 
 
 def _hidden(rel: Path) -> bool:
@@ -117,7 +135,7 @@ def plan_batch(inputs: Iterable[str | Path], output: str | Path, cfg: ConvertCon
     jobs = [(src, styled_path(out / rel.parent / f"{rel.stem if rel.suffix else rel.name}.mkv" if many else out,
                               o.layout, style, o.anaglyph))
             for src, rel in items]
-    return Batch(jobs, many, skipped)
+    return Batch(jobs, many, skipped, [rel for _, rel in items])
 
 
 def _key(path: Path) -> str:
@@ -186,13 +204,15 @@ def precheck(cfg: ConvertConfig, jobs: Sequence[Job], skip_existing: bool,
 
 
 def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = False, resume: bool = False,
-              progress: bool = True, on_report: Reporter | None = None) -> list[FileReport]:
+              progress: bool = True, on_report: Reporter | None = None,
+              job_configs: dict[Job, ConvertConfig] | None = None) -> list[FileReport]:
     """Convert every (input, output) job with one loaded converter; returns every job's report.
 
     The jobs are prechecked (:func:`precheck`), then the models are loaded once (a
     :class:`~mono2stereo_conv.errors.WeightsError` propagates), then the files are converted in order, each report
     passed to ``on_report`` as it is known; an unexpected exception (a bug) fails its file, not the batch.
-    ``KeyboardInterrupt`` propagates (``resume=True`` continues).
+    ``KeyboardInterrupt`` propagates (``resume=True`` continues). ``job_configs``: a job's own settings (its depth
+    file, :func:`depth_configs`); its converter shares the loaded hole filler.
     """
     from tqdm.auto import tqdm
 
@@ -203,18 +223,168 @@ def run_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = 
     reports, todo = precheck(cfg, jobs, skip_existing, on_report)
     if not todo:
         return reports
-    converter = StereoConverter(cfg)
+    configs = job_configs or {}
+    converter = StereoConverter(configs.get(todo[0], cfg))
     converter.load()
     with tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2) as bar:
         for src, dst in todo:
+            own = configs.get((src, dst), cfg)
             try:
-                rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
+                rep = convert_file(src, dst, own, resume=resume, progress=progress,
+                                   converter=converter if own is cfg else converter.sharing_filler(own))
             except Exception as exc:  # noqa: BLE001 - a bug met by one file does not stop the batch
                 rep = FileReport(input=str(src), outputs=[], status="failed", message=describe_unexpected(exc))
             reports.append(rep)
             on_report(rep)
             bar.update(1)
     return reports
+
+
+# -- depth as a reusable asset -----------------------------------------------------------------------------
+DEPTH_SUFFIX = ".depth"  # m2s depth writes <stem>.depth.mkv
+
+
+def depth_name(rel: Path) -> Path:
+    """The depth file ``m2s depth`` writes for the input at ``rel`` (relative to its folder): ``<stem>.depth.mkv``."""
+    return rel.parent / f"{rel.stem if rel.suffix else rel.name}{DEPTH_SUFFIX}.mkv"
+
+
+def plan_depth_batch(inputs: Iterable[str | Path], output: str | Path, *, recursive: bool = False) -> Batch:
+    """The jobs of ``m2s depth``: with several inputs or a scanned folder, ``output`` is a folder mirroring the
+    input tree, one :func:`depth_name` per input; with one input, ``output`` is the depth file (``.mkv``)."""
+    out = Path(output)
+    items, scanned, skipped = collect_inputs(inputs, recursive, exclude=[out])
+    many = len(items) > 1 or scanned
+    if many and out.suffix:
+        raise ValueError(f"{out}: with several inputs or a folder, -o must be a folder (no extension)")
+    if not many and out.suffix.lower() not in (".mkv", ".mka", ".mk3d"):
+        raise ValueError(f"{out}: the depth video is Matroska: give a .mkv output")
+    jobs = [(src, out / depth_name(rel) if many else out) for src, rel in items]
+    return Batch(jobs, many, skipped, [rel for _, rel in items])
+
+
+def depth_candidates(src: Path, rel: Path, depth_dir: Path) -> list[Path]:
+    """Where the depth of input ``src`` (found at ``rel`` below its folder) is looked for, in order: the name
+    ``m2s depth`` writes in ``depth_dir``'s mirrored tree, ``<stem>_depth.*`` and ``<stem>.depth.*`` there, then
+    the same two beside the input. A pattern ``*`` stands for any video or image extension."""
+    stem = rel.stem if rel.suffix else rel.name
+    mirrored = depth_dir / rel.parent
+    return [depth_dir / depth_name(rel), mirrored / f"{stem}_depth.*", mirrored / f"{stem}{DEPTH_SUFFIX}.*",
+            src.parent / f"{stem}_depth.*", src.parent / f"{stem}{DEPTH_SUFFIX}.*"]
+
+
+def find_depth(src: Path, rel: Path, depth_dir: Path) -> Path | None:
+    """The first existing :func:`depth_candidates` file, else None."""
+    from .io.reader import IMAGE_EXTENSIONS
+
+    for pattern in depth_candidates(Path(src), Path(rel), Path(depth_dir)):
+        if "*" not in pattern.name:
+            if pattern.is_file():
+                return pattern
+            continue
+        found = sorted(f for f in pattern.parent.glob(pattern.name) if f.is_file() and f.suffix.lower() in
+                       VIDEO_EXTENSIONS + IMAGE_EXTENSIONS) if pattern.parent.is_dir() else []
+        if found:
+            return found[0]
+    return None
+
+
+def is_depth_library(cfg: ConvertConfig) -> bool:
+    """Whether ``--depth`` names a folder of per-input depth files rather than one depth (a folder of depth
+    images for a single input holds images only: it is one depth)."""
+    from .io.reader import IMAGE_EXTENSIONS
+
+    path = Path(cfg.depth.path) if cfg.depth.source == "file" and cfg.depth.path else None
+    if path is None or not path.is_dir():
+        return False
+    return not any(f.suffix.lower() in IMAGE_EXTENSIONS for f in path.iterdir() if f.is_file())
+
+
+def depth_configs(cfg: ConvertConfig, batch: Batch) -> tuple[dict[int, ConvertConfig], dict[int, FileReport]]:
+    """With ``--depth DIR`` (:func:`is_depth_library`): each job's settings with its own depth file (by job index),
+    and a failed report for each job whose depth is missing, naming where it was looked for."""
+    import dataclasses
+
+    root = Path(cfg.depth.path)
+    configs, missing = {}, {}
+    for i, ((src, _), rel) in enumerate(zip(batch.jobs, batch.relative, strict=True)):
+        found = find_depth(Path(src), rel, root)
+        if found is None:
+            looked = ", ".join(str(c) for c in depth_candidates(Path(src), rel, root))
+            missing[i] = FileReport(input=str(src), outputs=[], status="failed",
+                                    message=f"no depth for it in {root} (looked for {looked}); write it with "
+                                            f"`m2s depth` first")
+        else:
+            configs[i] = dataclasses.replace(cfg, depth=dataclasses.replace(cfg.depth, path=str(found)))
+    return configs, missing
+
+
+def depth_done(dst: Path) -> bool:
+    """Whether the depth file ``dst`` is complete (``m2s depth`` renames it to its name only when it is)."""
+    from .depth.export import is_depth_export
+
+    return Path(dst).is_file() and is_depth_export(dst)
+
+
+def run_depth_batch(cfg: ConvertConfig, jobs: Sequence[Job], *, skip_existing: bool = False,
+                    progress: bool = True, on_report: Reporter | None = None) -> list[FileReport]:
+    """Write the depth of every (input, depth file) job with one loaded depth source; returns every report.
+
+    Jobs whose depth file is complete are skipped with ``skip_existing`` (``--skip-existing``, ``--resume``: a
+    killed export leaves only a hidden partial file, redone). Collisions are refused first; an error or a bug
+    fails its file, not the batch; ``KeyboardInterrupt`` propagates.
+    """
+    from tqdm.auto import tqdm
+
+    from .depth.export import load_depth_source, write_depth_video
+
+    on_report = on_report or (lambda r: None)
+    reports, todo = depth_precheck(cfg, jobs, skip_existing, on_report)
+    if not todo:
+        return reports
+    source = load_depth_source(cfg)
+    with tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2) as bar:
+        for src, dst in todo:
+            reports.append(depth_report(src, dst, lambda: write_depth_video(src, dst, cfg, progress=progress,
+                                                                            source=source)))
+            on_report(reports[-1])
+            bar.update(1)
+    return reports
+
+
+def depth_precheck(cfg: ConvertConfig, jobs: Sequence[Job], skip_existing: bool,
+                   on_report: Reporter) -> tuple[list[FileReport], list[Job]]:
+    """(reports of the depth jobs decided without work: refused collisions, complete depth files skipped with
+    ``skip_existing``, missing inputs; the jobs left to do)."""
+    refused = refuse_collisions(jobs, cfg)
+    reports, todo = [], []
+    for i, (src, dst) in enumerate(jobs):
+        if i in refused or (skip_existing and depth_done(dst)):
+            reports.append(refused.get(i) or FileReport(input=str(src), outputs=[str(dst)], status="skipped",
+                                                        message="depth exists"))
+        elif not Path(src).exists():
+            reports.append(FileReport(input=str(src), outputs=[], status="failed", message="no such file or folder"))
+        else:
+            todo.append((Path(src), Path(dst)))
+            continue
+        on_report(reports[-1])
+    return reports, todo
+
+
+def depth_report(src: Path, dst: Path, write: Callable[[], int]) -> FileReport:
+    """The report of one depth export ``write()`` (returns its frame count); an error fails the file only."""
+    import time
+
+    started = time.perf_counter()
+    try:
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        frames = write()
+    except (M2SError, OSError) as exc:
+        return FileReport(input=str(src), outputs=[], status="failed", message=str(exc))
+    except Exception as exc:  # noqa: BLE001 - a bug met by one file does not stop the batch
+        return FileReport(input=str(src), outputs=[], status="failed", message=describe_unexpected(exc))
+    return FileReport(input=str(src), outputs=[str(dst)], status="ok", frames=frames,
+                      seconds=time.perf_counter() - started)
 
 
 def summary_line(reports: Sequence[FileReport]) -> str | None:
@@ -230,5 +400,6 @@ def exit_code(reports: Sequence[FileReport]) -> int:
     return 1 if any(not r.ok for r in reports) else 0
 
 
-__all__ = ["Batch", "VIDEO_EXTENSIONS", "collect_inputs", "exit_code", "is_tagged_output", "output_done",
-           "output_tags", "plan_batch", "precheck", "refuse_collisions", "run_batch", "summary_line"]
+__all__ = ["Batch", "VIDEO_EXTENSIONS", "collect_inputs", "depth_configs", "depth_name", "exit_code", "find_depth",
+           "is_depth_library", "is_tagged_output", "output_done", "output_tags", "plan_batch", "plan_depth_batch",
+           "precheck", "refuse_collisions", "run_batch", "run_depth_batch", "summary_line"]

@@ -110,6 +110,12 @@ class StereoConverter:
             self._filler = self._make_filler()
         self._loaded = True
 
+    def sharing_filler(self, config: ConvertConfig) -> StereoConverter:
+        """A converter of ``config`` (the same settings with another depth file) that reuses this converter's
+        loaded hole filler (a diffusion model loads once for a batch with a depth file per input)."""
+        self.load()
+        return StereoConverter(config, filler=self._filler)
+
     def _make_filler(self):
         fill = self.config.fill
         if fill.method == "fast":

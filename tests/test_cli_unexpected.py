@@ -8,7 +8,7 @@ import logging
 from click.testing import CliRunner
 
 from mono2stereo_conv import engine
-from mono2stereo_conv.cli import depth as depth_cli
+from mono2stereo_conv.depth import export as depth_export
 from mono2stereo_conv.cli import main
 
 from media import depth_ramp, make_depth_video, make_video
@@ -19,7 +19,7 @@ def _bug(*_args, **_kwargs):
 
 
 def test_an_unexpected_error_is_one_line_and_its_traceback_is_logged(tmp_path, monkeypatch, caplog):
-    monkeypatch.setattr(depth_cli, "write_depth_video", _bug)
+    monkeypatch.setattr(depth_export, "write_depth_video", _bug)
     caplog.set_level(logging.DEBUG, logger="mono2stereo_conv")
     r = CliRunner().invoke(main, ["depth", str(tmp_path / "in.mp4"), "-o", str(tmp_path / "d.mkv")])
     assert r.exit_code == 1 and "Traceback" not in r.output

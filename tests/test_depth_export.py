@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from shot_media import depth_maps, lossless_config, shots_clip
 
 from mono2stereo_conv.cli import main
-from mono2stereo_conv.cli.depth import write_depth_video
+from mono2stereo_conv.depth.export import write_depth_video
 from mono2stereo_conv.config import build_config
 from mono2stereo_conv.converter import StereoConverter
 from mono2stereo_conv.depth.base import DisparityFrame

@@ -14,9 +14,9 @@ from click.core import ParameterSource
 
 from ..config import ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, ConvertConfig, build_config, load_preset
 from ..encoders import X264_PRESETS
-from ..errors import M2SError, describe_unexpected
+from ..errors import M2SError
 from ..naming import STYLES as NAME_STYLES
-from .common import USAGE_EXIT
+from .common import print_report, run_jobs
 
 # CLI parameter -> (config section, key); None section = a top-level key
 CONFIG_KEYS = {
@@ -168,10 +168,27 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
                    " name a file to convert it", err=True)
     if not plan.jobs:
         raise click.UsageError("no input videos left to convert")
+    jobs, configs, refused = per_file_depth(cfg, plan)
     if cluster:
-        sys.exit(run_cluster(cfg, plan.jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
-                             skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
+        sys.exit(run_cluster(cfg, jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
+                             skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                             job_configs=configs, refused=refused))
+    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                       job_configs=configs, refused=refused))
+
+
+def per_file_depth(cfg: ConvertConfig, plan) -> tuple[list, dict | None, list]:
+    """With ``--depth DIR`` (a folder of per-input depth files): (the jobs whose depth was found, each one's
+    settings by job, the failed reports of the others, printed now); else (every job, None, [])."""
+    from ..batch import depth_configs, is_depth_library
+
+    if not is_depth_library(cfg):
+        return plan.jobs, None, []
+    configs, missing = depth_configs(cfg, plan)
+    for report in missing.values():
+        print_report(report)
+    jobs = [job for i, job in enumerate(plan.jobs) if i in configs]
+    return jobs, {plan.jobs[i]: c for i, c in configs.items()}, list(missing.values())
 
 
 def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
@@ -195,61 +212,26 @@ def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertCon
         raise click.UsageError(str(exc)) from None
 
 
-def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool) -> int:
-    """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code."""
+def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool,
+              job_configs: dict | None = None, refused: list | None = None) -> int:
+    """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code.
+    ``job_configs``: a job's own settings (its depth file); ``refused``: reports of jobs decided already."""
     from ..batch import run_batch as run
 
-    try:
-        reports = run(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=progress,
-                      on_report=_print_report)
-    except M2SError as exc:
-        click.echo(f"Error: {exc}", err=True)
-        return USAGE_EXIT
-    except KeyboardInterrupt:
-        click.echo("interrupted: run the same command with --resume to continue", err=True)
-        return 130
-    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
-        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
-        return 1
-    return _exit_code(reports)
+    return run_jobs(lambda: list(refused or []) + run(cfg, jobs, skip_existing=skip_existing, resume=resume,
+                                                      progress=progress, on_report=print_report,
+                                                      job_configs=job_configs))
 
 
 def run_cluster(cfg: ConvertConfig, jobs, cluster: str, *, unit_frames: int, cpus_per_unit: float = 1,
-                skip_existing: bool, resume: bool, progress: bool) -> int:
+                skip_existing: bool, resume: bool, progress: bool, job_configs: dict | None = None,
+                refused: list | None = None) -> int:
     """Convert every job on a Ray cluster (one progress bar for the whole job); returns the exit code."""
     from ..cluster import convert_on_cluster
 
-    try:
-        reports = convert_on_cluster(cfg, jobs, cluster, resume=resume, skip_existing=skip_existing,
-                                     unit_frames=unit_frames, cpus_per_unit=cpus_per_unit, progress=progress,
-                                     on_report=_print_report)
-    except M2SError as exc:
-        click.echo(f"Error: {exc}", err=True)
-        return USAGE_EXIT
-    except KeyboardInterrupt:
-        click.echo("interrupted: run the same command with --resume to continue", err=True)
-        return 130
-    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
-        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
-        return 1
-    return _exit_code(reports)
-
-
-def _print_report(rep) -> None:
-    from tqdm.auto import tqdm
-
-    tqdm.write(rep.summary(), file=sys.stderr if rep.status == "failed" else sys.stdout)
-    for w in rep.warnings:
-        tqdm.write(f"  warning: {w}", file=sys.stderr)
-
-
-def _exit_code(reports) -> int:
-    from ..batch import exit_code, summary_line
-
-    line = summary_line(reports)
-    if line:
-        click.echo(line)
-    return exit_code(reports)
+    return run_jobs(lambda: list(refused or []) + convert_on_cluster(
+        cfg, jobs, cluster, resume=resume, skip_existing=skip_existing, unit_frames=unit_frames,
+        cpus_per_unit=cpus_per_unit, progress=progress, on_report=print_report, job_configs=job_configs))
 
 
 __all__ = ["convert", "run_batch", "run_cluster"]

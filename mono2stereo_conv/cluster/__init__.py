@@ -16,16 +16,28 @@ from ..engine import FileReport
 from .connect import ClusterSpec, connect, parse_cluster
 from .driver import DEFAULT_UNIT_FRAMES, ClusterDriver
 
-__all__ = ["DEFAULT_UNIT_FRAMES", "ClusterDriver", "ClusterSpec", "connect", "convert_on_cluster", "parse_cluster"]
+__all__ = ["DEFAULT_UNIT_FRAMES", "ClusterDriver", "ClusterSpec", "connect", "convert_on_cluster", "depth_on_cluster",
+           "parse_cluster"]
 
 
 def convert_on_cluster(cfg: ConvertConfig, jobs: Sequence[tuple[Path, Path]], cluster: str | ClusterSpec, *,
                        resume: bool = False, skip_existing: bool = False, unit_frames: int = DEFAULT_UNIT_FRAMES,
                        cpus_per_unit: float = 1, progress: bool = True, on_report: Callable[[FileReport], None] | None = None,
-                       keep_work: bool = False) -> list[FileReport]:
-    """Convert every (input, output) of ``jobs`` on the Ray cluster ``cluster`` (a ``--cluster`` value)."""
+                       keep_work: bool = False, job_configs: dict | None = None) -> list[FileReport]:
+    """Convert every (input, output) of ``jobs`` on the Ray cluster ``cluster`` (a ``--cluster`` value);
+    ``job_configs``: a job's own settings (its depth file), by job."""
     spec = parse_cluster(cluster) if isinstance(cluster, str) else cluster
     ray = connect(spec)
     driver = ClusterDriver(ray, cfg, resume=resume, skip_existing=skip_existing, unit_frames=unit_frames,
                            cpus_per_unit=cpus_per_unit, progress=progress, on_report=on_report, keep_work=keep_work)
-    return driver.run(jobs)
+    return driver.run(jobs, job_configs)
+
+
+def depth_on_cluster(cfg: ConvertConfig, jobs: Sequence[tuple[Path, Path]], cluster: str | ClusterSpec, *,
+                     cpus_per_unit: float = 1, progress: bool = True,
+                     on_report: Callable[[FileReport], None] | None = None) -> list[FileReport]:
+    """``m2s depth`` of every (input, depth file) of ``jobs`` on the Ray cluster ``cluster``, a file per worker."""
+    from .driver import export_depths
+
+    ray = connect(parse_cluster(cluster) if isinstance(cluster, str) else cluster)
+    return export_depths(ray, cfg, jobs, cpus_per_unit=cpus_per_unit, progress=progress, on_report=on_report)

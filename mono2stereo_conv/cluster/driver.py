@@ -30,7 +30,7 @@ from ..errors import ConfigError, InputError, M2SError
 from ..manifest import Manifest
 from ..util import replace_durably
 from .units import Unit, scan, scan_ranges, units_of_scan
-from .worker import UnitResult, UnitWorker, convert_unit, read_entry, segment_paths
+from .worker import UnitResult, UnitWorker, convert_unit, export_depth_file, read_entry, segment_paths
 
 log = logging.getLogger(__name__)
 PLAN_VERSION = 2
@@ -144,6 +144,16 @@ def pool_size(ray, resources: dict) -> int:
     return sum(min(math.floor(node.get(key, 0) / amount + 1e-9) for key, amount in asked) for node in capacities)
 
 
+def workers_for(ray, resources: dict) -> int:
+    """:func:`pool_size`, refusing a cluster where no worker fits."""
+    size = pool_size(ray, resources)
+    if size < 1:
+        raise ConfigError(f"no node of the cluster has the {resources['num_cpus']:g} CPU(s)"
+                          + (" and the GPU" if resources["num_gpus"] else "") + " a worker asks for "
+                          "(see --cpus-per-unit)")
+    return size
+
+
 class WorkerPool:
     """Long-lived :class:`~.worker.UnitWorker` actors, each handed one piece of work at a time from a queue on
     the driver (work streams to whichever worker is free). A worker process that dies is restarted by Ray and the
@@ -196,6 +206,45 @@ class WorkerPool:
             self.ray.kill(worker)
 
 
+def export_depths(ray, cfg: ConvertConfig, jobs: Sequence[tuple[Path, Path]], *, cpus_per_unit: float = 1,
+                  progress: bool = True, on_report: Callable[[FileReport], None] | None = None) -> list[FileReport]:
+    """``m2s depth`` of every (input, depth file) job on the worker pool, one file per worker at a time, the
+    depth model loaded once per worker; returns the reports in job order."""
+    from tqdm.auto import tqdm
+
+    on_report, cfg = on_report or (lambda r: None), _absolute_paths(cfg)
+    resources = unit_resources(cfg, ray.cluster_resources().get("GPU", 0), cpus_per_unit)
+    pool = WorkerPool(ray, workers_for(ray, resources), resources)
+    reports: list[FileReport | None] = [None] * len(jobs)
+    try:
+        for i, (src, dst) in enumerate(jobs):
+            Path(dst).parent.mkdir(parents=True, exist_ok=True)
+            pool.submit("unit", export_depth_file, (str(Path(src).absolute()), str(Path(dst).absolute()), cfg), i)
+        with tqdm(total=len(jobs), unit="file", desc="depth", disable=not progress) as bar:
+            while pool.busy:
+                for i, ref in pool.wait(POLL_SECONDS):
+                    reports[i] = _depth_report(ray, ref, *jobs[i])
+                    on_report(reports[i])
+                    bar.update(1)
+    finally:
+        pool.close()
+    return [r for r in reports if r is not None]
+
+
+def _depth_report(ray, ref, src: Path, dst: Path) -> FileReport:
+    try:
+        frames, seconds = ray.get(ref)
+    except Exception as exc:  # noqa: BLE001 - a failed file must not stop the batch
+        return FileReport(input=str(src), outputs=[], status="failed", message=_message(exc))
+    return FileReport(input=str(src), outputs=[str(dst)], status="ok", frames=frames, seconds=seconds)
+
+
+def _message(exc: BaseException) -> str:
+    """The one line of a failed piece of work: the package's own error as it is, else its type and text."""
+    cause = getattr(exc, "cause", None) or exc
+    return str(cause) if isinstance(cause, M2SError) else f"{type(cause).__name__}: {cause}"
+
+
 # -- the driver ----------------------------------------------------------------------------------------------
 @dataclass
 class _Job:
@@ -204,6 +253,7 @@ class _Job:
     dst: Path
     manifest: Manifest
     report: FileReport
+    cfg: ConvertConfig
     started: float = field(default_factory=time.perf_counter)
     plan: dict | None = None
     units: list[Unit] = field(default_factory=list)
@@ -244,17 +294,15 @@ class ClusterDriver:
         self.resume, self.skip_existing, self.unit_frames = resume, skip_existing, unit_frames
         self.show_progress, self.on_report, self.keep_work = progress, on_report or (lambda r: None), keep_work
         self.resources = unit_resources(self.cfg, ray.cluster_resources().get("GPU", 0), cpus_per_unit)
-        self.workers = pool_size(ray, self.resources)
-        if self.workers < 1:
-            raise ConfigError(f"no node of the cluster has the {self.resources['num_cpus']:g} CPU(s)"
-                              + (" and the GPU" if self.resources["num_gpus"] else "") + " a worker asks for "
-                              "(see --cpus-per-unit)")
+        self.workers = workers_for(ray, self.resources)
         self.plan_parts = plan_parts
         self.worker_stats: list[dict] = []  # after :meth:`run`: each worker's model loads and units
         self._frames_total = self._frames_reused = 0
 
-    def run(self, jobs: Sequence[tuple[Path, Path]]) -> list[FileReport]:
-        """Convert every job on a pool of long-lived workers; returns the reports in job order."""
+    def run(self, jobs: Sequence[tuple[Path, Path]], configs: dict | None = None) -> list[FileReport]:
+        """Convert every job on a pool of long-lived workers; returns the reports in job order. ``configs``: a
+        job's own settings (its depth file), by job."""
+        self._configs = {job: _absolute_paths(c) for job, c in (configs or {}).items()}
         self._progress = self.ray.remote(num_cpus=0)(_Progress).remote()
         self.pool = WorkerPool(self.ray, self.workers, self.resources)
         try:
@@ -277,7 +325,8 @@ class ClusterDriver:
         self._bar = tqdm(total=0, unit="frame", desc="cluster", dynamic_ncols=True, disable=not self.show_progress)
         try:
             for i, (src, dst) in enumerate(jobs):
-                job = refused.get(i) or self._start(i, Path(src).absolute(), Path(dst).absolute())
+                cfg = self._configs.get((src, dst), self.cfg)
+                job = refused.get(i) or self._start(i, Path(src).absolute(), Path(dst).absolute(), cfg)
                 if isinstance(job, FileReport):
                     reports[i] = job
                     self.on_report(job)
@@ -290,17 +339,17 @@ class ClusterDriver:
         return [r for r in reports if r is not None]
 
     # -- per file ----------------------------------------------------------------------------------------
-    def _start(self, index: int, src: Path, dst: Path) -> _Job | FileReport:
+    def _start(self, index: int, src: Path, dst: Path, cfg: ConvertConfig) -> _Job | FileReport:
         report = FileReport(input=str(src), outputs=[], status="failed")
-        if self.skip_existing and output_done(dst, self.cfg):
+        if self.skip_existing and output_done(dst, cfg):
             return FileReport(input=str(src), outputs=[str(dst)], status="skipped", message="output exists")
         try:
-            report.outputs = [str(o) for o in validate_paths(src, dst, self.cfg)]
-            manifest = Manifest.open(src, dst, self.cfg, resume=self.resume)
+            report.outputs = [str(o) for o in validate_paths(src, dst, cfg)]
+            manifest = Manifest.open(src, dst, cfg, resume=self.resume)
         except M2SError as exc:
             report.message = str(exc)
             return report
-        job = _Job(index, src, dst, manifest, report)
+        job = _Job(index, src, dst, manifest, report, cfg)
         plan = self._saved_plan(job) if self.resume else None
         if plan is not None:
             try:
@@ -317,21 +366,21 @@ class ClusterDriver:
         return job
 
     def _submit_plan(self, job: _Job) -> None:
-        ranges = plan_ranges(job.src, self.cfg, self.plan_parts, _node_count(self.ray))
+        ranges = plan_ranges(job.src, job.cfg, self.plan_parts, _node_count(self.ray))
         if len(ranges) == 1:
-            self._submit(plan_file, (str(job.src), self.cfg, self.unit_frames), job, "plan")
+            self._submit(plan_file, (str(job.src), job.cfg, self.unit_frames), job, "plan")
             return
         job.parts = [None] * len(ranges)
         for number, (start, end) in enumerate(ranges):
-            self._submit(plan_part, (str(job.src), self.cfg, start, end), job, "part", number)
+            self._submit(plan_part, (str(job.src), job.cfg, start, end), job, "part", number)
 
     def _joined(self, job: _Job) -> None:
         """Every planning part is in: the plan, or one pass of the whole file when the parts do not join."""
-        plan = join_plan(job.parts, self.cfg, self.unit_frames)
+        plan = join_plan(job.parts, job.cfg, self.unit_frames)
         job.parts = []
         if plan is None:
             log.info("%s: the planning parts do not join; planning in one pass", job.src)
-            self._submit(plan_file, (str(job.src), self.cfg, self.unit_frames), job, "plan")
+            self._submit(plan_file, (str(job.src), job.cfg, self.unit_frames), job, "plan")
         else:
             self._planned(job, plan, fresh=True)
 
@@ -365,7 +414,7 @@ class ClusterDriver:
             self._verify(job)
 
     def _submit_unit(self, job: _Job, unit: Unit, state: dict | None, kind: str) -> None:
-        self._submit(_run_unit, (str(job.src), str(job.dst), self.cfg, unit.to_dict(), str(job.work), state,
+        self._submit(_run_unit, (str(job.src), str(job.dst), job.cfg, unit.to_dict(), str(job.work), state,
                                  self._progress, f"{job.index}:{unit.number}"), job, kind, unit.number)
 
     def _submit(self, fn: Callable, args: tuple, job: _Job, kind: str, number: int = -1) -> None:
@@ -384,7 +433,7 @@ class ClusterDriver:
                     return
             job.verified += 1
         paths = [str(p) for n in range(len(job.units)) for p in segment_paths(job.work, job.results[n])]
-        self._submit(_join, (paths, str(job.src), str(job.dst), self.cfg, job.plan["status"] == "partial"),
+        self._submit(_join, (paths, str(job.src), str(job.dst), job.cfg, job.plan["status"] == "partial"),
                      job, "join")
 
     # -- events ------------------------------------------------------------------------------------------
@@ -439,8 +488,7 @@ class ClusterDriver:
     def _fail(self, job: _Job, exc: BaseException) -> None:
         job.failed = True
         self.pool.drop(lambda tag: tag[0] is not job)
-        cause = getattr(exc, "cause", None) or exc
-        job.report.message = str(cause) if isinstance(cause, M2SError) else f"{type(cause).__name__}: {cause}"
+        job.report.message = _message(exc)
         job.report.seconds = time.perf_counter() - job.started
         log.debug("cluster job %s failed", job.src, exc_info=exc)
 

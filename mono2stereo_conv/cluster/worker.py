@@ -33,7 +33,7 @@ from .units import Unit
 PREFETCH_FRAMES = 3
 PROGRESS_EVERY = 8  # frames between two progress reports
 
-_CONVERTERS: dict[tuple, StereoConverter] = {}  # per worker process: the last settings' loaded converter
+_CONVERTERS: dict[tuple, object] = {}  # per worker process: the last settings' loaded converter (or depth source)
 LOAD_SECONDS: list[float] = []  # per worker process: the time of each converter load
 
 
@@ -84,18 +84,36 @@ def segment_paths(work: Path, result: UnitResult) -> list[Path]:
     return [unit_folder(work, result.number) / s["file"] for s in result.segments]
 
 
-def converter_for(cfg: ConvertConfig) -> StereoConverter:
-    """The loaded converter of ``cfg`` in this process: loaded on first use and kept while the settings stay the
-    same (other settings replace it, so that one model at a time holds the worker's GPU memory)."""
-    key = (settings_key(cfg), cfg.depth.path, os.environ.get("CUDA_VISIBLE_DEVICES"))
+def _loaded(kind: str, cfg: ConvertConfig, make: Callable):
+    """``make()`` (a load) once while the settings stay the same; other settings replace it, so that one model at
+    a time holds the worker's GPU memory. Every load is timed into ``LOAD_SECONDS``."""
+    key = (kind, settings_key(cfg), cfg.depth.path, os.environ.get("CUDA_VISIBLE_DEVICES"))
     if key not in _CONVERTERS:
         _CONVERTERS.clear()
         started = time.perf_counter()
+        _CONVERTERS[key] = make()
+        LOAD_SECONDS.append(time.perf_counter() - started)
+    return _CONVERTERS[key]
+
+
+def converter_for(cfg: ConvertConfig) -> StereoConverter:
+    """The loaded converter of ``cfg`` in this process (loaded on first use, then reused)."""
+    def make() -> StereoConverter:
         converter = StereoConverter(cfg)
         converter.load()
-        LOAD_SECONDS.append(time.perf_counter() - started)
-        _CONVERTERS[key] = converter
-    return _CONVERTERS[key]
+        return converter
+
+    return _loaded("converter", cfg, make)
+
+
+def export_depth_file(src: str, dst: str, cfg: ConvertConfig) -> tuple[int, float]:
+    """``m2s depth`` of one file on a worker, with the worker's loaded depth source: (frames, seconds)."""
+    from ..depth.export import load_depth_source, write_depth_video
+
+    source = _loaded("depth", cfg, lambda: load_depth_source(cfg))
+    started = time.perf_counter()
+    frames = write_depth_video(Path(src), Path(dst), cfg, progress=False, source=source)
+    return frames, time.perf_counter() - started
 
 
 class UnitWorker:

@@ -123,6 +123,51 @@ class DepthWriter:
         self.abort() if exc_type else self.close()
 
 
+def load_depth_source(cfg):
+    """The depth source ``cfg.depth`` names, on ``cfg.device``, loaded (missing weights fail here)."""
+    from ..devices import resolve_device
+    from . import create_depth_source
+
+    source = create_depth_source(cfg.depth, device=str(resolve_device(cfg.device)))
+    source.load()
+    return source
+
+
+def write_depth_video(src: Path, dst: Path, cfg, *, progress: bool = True, source=None) -> int:
+    """Run the depth source of ``cfg`` (or the loaded ``source``) over ``src`` into the depth video ``dst``;
+    returns the frame count. ``dst`` appears only once complete (:class:`DepthWriter`)."""
+    from tqdm.auto import tqdm
+
+    from ..io.reader import open_input
+
+    src, dst = Path(src), Path(dst)
+    if dst.resolve() == src.resolve():
+        raise OutputError(f"{dst}: output is the input file; choose another output name")
+    reader = open_input(src)
+    try:
+        source = source if source is not None else load_depth_source(cfg)
+        source.start(reader.info)
+        info = reader.info
+        rate = Fraction(info.fps).limit_denominator(1001) if info.fps else None
+        # the bar wraps the frames: it counts them and passes each one on unchanged
+        with tqdm(reader.frames(), total=info.frame_count, unit="frame", desc=src.name, disable=not progress,
+                  leave=False) as frames, \
+                DepthWriter(dst, metric=source.metric, source=source.name, time_base=info.time_base, rate=rate) as w:
+            count = export_depth(frames, source, w)
+    finally:
+        reader.close()
+    return count
+
+
+def export_depth(frames, source, writer: DepthWriter) -> int:
+    """Run ``source`` over ``frames`` (display order, in batches) into ``writer``; returns the frame count."""
+    from ..stages.depth import DepthStage
+
+    for rec in DepthStage(source)(frames):
+        writer.write(rec.raw, rec.frame.pts if rec.frame.pts is not None else rec.frame.index)
+    return writer.frames
+
+
 SEEK_MARGIN_S = Fraction(1, 2)  # the seek lands on the key frame at least this long before the frame wanted
 TIME_TOLERANCE_S = Fraction(1, 1000)  # Matroska stores times in milliseconds: a frame's time is within 0.5 ms
 
