@@ -29,11 +29,18 @@ def preview(ctx: click.Context, input_path, at, output, preset, **options):
     cfg = _config(ctx, preset, options)
 
     def work():
+        from ..batch import depth_configs, is_depth_library, plan_batch
         from ..preview import render_frame, save_png
 
         if not Path(input_path).exists():
             raise click.UsageError(f"{input_path}: no such file or folder")
-        frame = render_frame(input_path, cfg, at)
+        config = cfg
+        if is_depth_library(cfg):  # --depth DIR: this input's depth file in it, or beside the input
+            configs, missing = depth_configs(cfg, plan_batch([input_path], out.with_suffix(".mkv"), cfg))
+            if missing:
+                raise click.ClickException(f"{input_path}: {missing[0].message}")
+            config = configs[0]
+        frame = render_frame(input_path, config, at)
         s = cfg.stereo
         title = (f"{Path(input_path).name} at {frame.time or 0:.2f} s - layout {cfg.output.layout}, mode {s.mode}, "
                  f"convergence {s.convergence}, limits +{s.parallax_front_pct:g} % / -{s.parallax_behind_pct:g} %")
