@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 address, args = sys.argv[1], sys.argv[2:]
 env = {"PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")]), "OMP_NUM_THREADS": "1",
        "TQDM_DISABLE": "1", "M2S_TEST_HASH_DIR": os.environ.get("M2S_TEST_HASH_DIR", "")}
+env |= {k: os.environ[k] for k in ("M2S_SKIP_VERIFY", "M2S_CACHE_DIR") if k in os.environ}  # tiny checkpoints
 ray.init(address=address, log_to_driver=False,
          runtime_env={"env_vars": env, "worker_process_setup_hook": "cluster_hooks.setup"})
 sys.exit(main([*args, "--cluster", address]))

@@ -270,3 +270,44 @@ def test_a_killed_gpu_worker_is_replaced_and_the_output_is_unchanged(cluster, mo
     assert_same_output(tmp_path / "single" / "film.mkv", out)
     assert killed[0] not in [s["pid"] for s in stats]  # the killed worker was replaced by a new process,
     assert [s["loads"] for s in stats] == [1, 1]  # which loaded the model once too
+
+
+def test_depth_of_a_folder_on_the_cluster_then_a_conversion_from_it(cluster, model_env, tiny_model, tmp_path,
+                                                                    pictures, monkeypatch):
+    """``m2s depth films -o depths --cluster`` (a file per GPU worker) writes what the local export writes, and
+    ``m2s convert films --depth depths --cluster`` gives the local conversion from the same depth files."""
+    from click.testing import CliRunner
+
+    from mono2stereo_conv.cli import main
+    from mono2stereo_conv.depth.export import read_depth_export, write_depth_video
+
+    for key, value in model_env.items():
+        monkeypatch.setenv(key, value)
+    films, depths = tmp_path / "films", tmp_path / "depths"
+    films.mkdir()
+    for name, n, cuts in (("a", 12, (6,)), ("b", 10, ())):
+        shots_clip(films / name, n, cuts)[1].unlink()
+    weights, spec = tiny_model
+    env = {**os.environ, **model_env, "M2S_TEST_HASH_DIR": str(pictures)}
+    driver = [sys.executable, str(ROOT / "tests" / "cluster_driver.py"), cluster["address"]]
+    run = subprocess.run([*driver, "depth", str(films), "-o", str(depths), "--pipeline", str(spec), "--weights-dir",
+                          str(weights), "--no-progress"], env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0 and "2 of 2 file(s) converted" in run.stdout, run.stdout + run.stderr
+    cfg = build_config(overrides={"depth": {"source": "stereovggt", "pipeline": str(spec), "weights_dir": str(weights)},
+                                  "device": "auto"})
+    for name in ("a", "b"):
+        local = tmp_path / f"{name}.local.mkv"
+        write_depth_video(films / f"{name}.mp4", local, cfg, progress=False)
+        ours, theirs = list(read_depth_export(depths / f"{name}.depth.mkv")), list(read_depth_export(local))
+        assert len(ours) == len(theirs) and all(np.array_equal(x.disparity, y.disparity)
+                                                for x, y in zip(ours, theirs, strict=True))
+    args = ["convert", str(films), "--depth", str(depths), "--codec", "libx264", "--encoder-preset", "ultrafast",
+            "--crf", "0", "--device", "cpu", "--no-progress"]
+    run = subprocess.run([*driver, *args, "-o", str(tmp_path / "multi"), "--unit-frames", "6"], env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0 and "2 of 2 file(s) converted" in run.stdout, run.stdout + run.stderr
+    local = CliRunner().invoke(main, [*args, "-o", str(tmp_path / "single")])
+    assert local.exit_code == 0, local.output
+    for name in ("a", "b"):
+        out = f"{name}_LRF_Full_SBS.mkv"
+        assert_same_output(tmp_path / "single" / out, tmp_path / "multi" / out)
