@@ -7,7 +7,6 @@ becomes click's ``default_map``, so ``m2s convert --preset NAME --help`` shows w
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import click
 from click.core import ParameterSource
