@@ -24,9 +24,9 @@ from ..config import (
     load_preset,
 )
 from ..encoders import X264_PRESETS
-from ..errors import M2SError, describe_unexpected
+from ..errors import M2SError
 from ..naming import STYLES as NAME_STYLES
-from .common import USAGE_EXIT
+from .common import print_report, run_jobs
 
 # CLI parameter -> (config section, key); None section = a top-level key
 CONFIG_KEYS = {
@@ -216,16 +216,32 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
                    f"e.g. {plan.skipped[0]}); name a file to convert it", err=True)
     if not plan.jobs:
         raise click.UsageError("no input videos or photos left to convert")
+    jobs, configs, refused = per_file_depth(cfg, plan)
     if cluster:
-        photos = [src for src, dst in plan.jobs if batch.is_photo_job(dst)]
+        photos = [src for src, dst in jobs if batch.is_photo_job(dst)]
         if photos:
             raise click.UsageError(f"{photos[0]}: --cluster converts videos; convert photos without --cluster")
         if report:
             raise click.UsageError("--report is not available with --cluster; run `m2s analyze` on the input")
-        sys.exit(run_cluster(cfg, plan.jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
-                             skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, plan.jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
-                       report=report))
+        sys.exit(run_cluster(cfg, jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
+                             skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                             job_configs=configs, refused=refused))
+    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                       report=report, job_configs=configs, refused=refused))
+
+
+def per_file_depth(cfg: ConvertConfig, plan) -> tuple[list, dict | None, list]:
+    """With ``--depth DIR`` (a folder of per-input depth files): (the jobs whose depth was found, each one's
+    settings by job, the failed reports of the others, printed now); else (every job, None, [])."""
+    from ..batch import depth_configs, is_depth_library
+
+    if not is_depth_library(cfg):
+        return plan.jobs, None, []
+    configs, missing = depth_configs(cfg, plan)
+    for report in missing.values():
+        print_report(report)
+    jobs = [job for i, job in enumerate(plan.jobs) if i in configs]
+    return jobs, {plan.jobs[i]: c for i, c in configs.items()}, list(missing.values())
 
 
 def config_from_options(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
@@ -258,61 +274,26 @@ def config_from_options(ctx: click.Context, preset: str | None, options: dict) -
 
 
 def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool,
-              report: bool = False) -> int:
-    """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code."""
+              report: bool = False, job_configs: dict | None = None, refused: list | None = None) -> int:
+    """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code.
+    ``report``: also write each film's depth script; ``job_configs``: a job's own settings (its depth file);
+    ``refused``: reports of jobs decided already."""
     from ..batch import run_batch as run
 
-    try:
-        reports = run(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=progress,
-                      on_report=_print_report, report_script=report)
-    except M2SError as exc:
-        click.echo(f"Error: {exc}", err=True)
-        return USAGE_EXIT
-    except KeyboardInterrupt:
-        click.echo("interrupted: run the same command with --resume to continue", err=True)
-        return 130
-    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
-        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
-        return 1
-    return _exit_code(reports)
+    return run_jobs(lambda: list(refused or []) + run(cfg, jobs, skip_existing=skip_existing, resume=resume,
+                                                      progress=progress, on_report=print_report,
+                                                      report_script=report, job_configs=job_configs))
 
 
 def run_cluster(cfg: ConvertConfig, jobs, cluster: str, *, unit_frames: int, cpus_per_unit: float = 1,
-                skip_existing: bool, resume: bool, progress: bool) -> int:
+                skip_existing: bool, resume: bool, progress: bool, job_configs: dict | None = None,
+                refused: list | None = None) -> int:
     """Convert every job on a Ray cluster (one progress bar for the whole job); returns the exit code."""
     from ..cluster import convert_on_cluster
 
-    try:
-        reports = convert_on_cluster(cfg, jobs, cluster, resume=resume, skip_existing=skip_existing,
-                                     unit_frames=unit_frames, cpus_per_unit=cpus_per_unit, progress=progress,
-                                     on_report=_print_report)
-    except M2SError as exc:
-        click.echo(f"Error: {exc}", err=True)
-        return USAGE_EXIT
-    except KeyboardInterrupt:
-        click.echo("interrupted: run the same command with --resume to continue", err=True)
-        return 130
-    except Exception as exc:  # noqa: BLE001 - a bug: one line (m2s -v logs the traceback)
-        click.echo(f"Error: {describe_unexpected(exc)}", err=True)
-        return 1
-    return _exit_code(reports)
-
-
-def _print_report(rep) -> None:
-    from tqdm.auto import tqdm
-
-    tqdm.write(rep.summary(), file=sys.stderr if rep.status == "failed" else sys.stdout)
-    for w in rep.warnings:
-        tqdm.write(f"  warning: {w}", file=sys.stderr)
-
-
-def _exit_code(reports) -> int:
-    from ..batch import exit_code, summary_line
-
-    line = summary_line(reports)
-    if line:
-        click.echo(line)
-    return exit_code(reports)
+    return run_jobs(lambda: list(refused or []) + convert_on_cluster(
+        cfg, jobs, cluster, resume=resume, skip_existing=skip_existing, unit_frames=unit_frames,
+        cpus_per_unit=cpus_per_unit, progress=progress, on_report=print_report, job_configs=job_configs))
 
 
 __all__ = ["convert", "run_batch", "run_cluster"]
