@@ -162,9 +162,9 @@ class StereoConverter:
         return self._comfort(records, state, size, first_shot)
 
     def _comfort(self, records: Iterable[DepthRecord], state: dict, size: tuple[int, int],
-                 first_shot: int = 0) -> Iterator[DisparityRecord]:
-        """Shots -> statistics -> mapping -> floating window of depth records, from ``state`` (a resume state, or
-        {} afresh); ``first_shot`` as in :meth:`analyse`."""
+                 first_shot: int = 0, *, window: bool = True) -> Iterator[DisparityRecord]:
+        """Shots -> statistics -> mapping -> floating window (unless ``window`` is False) of depth records, from
+        ``state`` (a resume state, or {} afresh); ``first_shot`` as in :meth:`analyse`."""
         cfg = self.config
         records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"), first_shot)(records)
         records = DepthStatistics(cfg.temporal, state.get("statistics"),
@@ -172,6 +172,8 @@ class StereoConverter:
         mapper = self.backend.mapping_stage(cfg.stereo, size, state.get("mapping"))
         mapper.grading, mapper.fps = Grading(cfg.grading), self._info.fps
         records = mapper(records)
+        if not window:
+            return records
         self._window = FloatingWindow(cfg.window, cfg.stereo, self._info.fps, state.get("window"), cfg.grading)
         return self._window(records)
 
@@ -180,12 +182,13 @@ class StereoConverter:
 
         Call :meth:`start` first. The depth source sees consecutive frames of one size in batches (one model call
         each, so sort the frames by size); shots, statistics, mapping and synthesis start afresh for every frame,
-        which may have any size. Outputs come in input order, one per frame.
+        which may have any size. Outputs come in input order, one per frame. A photo has no floating window (its
+        bands follow content over time; a still's frame edges are the photographer's).
         """
         if self._info is None:
             raise RuntimeError("call start(info) before process_stills()")
         for record in self.backend.depth_stage(self.depth_source)(frames):
-            yield from self.render(self._comfort(iter([record]), {}, record.frame.rgb.shape[:2]))
+            yield from self.render(self._comfort(iter([record]), {}, record.frame.rgb.shape[:2], window=False))
 
     def render(self, records: Iterable[DisparityRecord]) -> Iterator[StereoFrame]:
         """The per-frame half of :meth:`process`: synthesis (stateless but for the filler) and the floating

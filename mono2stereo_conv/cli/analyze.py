@@ -8,14 +8,14 @@ import click
 
 from ..errors import M2SError
 from .common import run_reporting_errors
-from .convert import _apply_preset, _config, conversion_options
+from .convert import apply_preset, config_from_options, conversion_options
 
 
 @click.command()
 @click.argument("input_path", metavar="INPUT", type=click.Path())
 @click.option("-o", "--output", "output", type=click.Path(),
               help="Folder for script.png/.csv/.json and summary.txt [default: INPUT's name + .script beside it].")
-@click.option("--preset", is_eager=True, callback=_apply_preset,
+@click.option("--preset", is_eager=True, callback=apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
@@ -23,7 +23,7 @@ from .convert import _apply_preset, _config, conversion_options
 def analyze(ctx: click.Context, input_path, output, preset, no_progress, **options):
     """Write the depth script of INPUT (a video or an image folder) with the settings of `m2s convert`: a chart
     of the parallax over time per shot, the same numbers as CSV and JSON, and a summary with suggestions."""
-    cfg = _config(ctx, preset, options)
+    cfg = config_from_options(ctx, preset, options)
     src = Path(input_path)
     folder = Path(output) if output else src.with_name(f"{src.stem if src.is_file() else src.name}.script")
 
