@@ -459,3 +459,18 @@ def test_a_depth_file_of_another_picture_is_refused(tmp_path, camera_photo):
     result = run_m2s(["convert", photo, "-o", depth, "--depth", depth])
     assert result.exit_code == 1 and "would overwrite the depth file" in result.output
     assert depth.read_bytes() == before
+
+
+def test_the_torch_backend_writes_the_same_photo(tmp_path):
+    from middlebury import motorcycle_disparity
+
+    left, _, ground_truth = data.stereo_motorcycle()
+    src = tmp_path / "motorcycle.png"
+    Image.fromarray(left).save(src)
+    depth = disparity_png(motorcycle_disparity(ground_truth)[0], tmp_path / "disp.png")
+    for backend in ("numpy", "torch"):
+        result = run_m2s(["convert", src, "-o", tmp_path / f"{backend}.png", "--depth", depth, "--backend", backend,
+                          "--device", "cpu", "--layout", "tb-full"])
+        assert result.exit_code == 0, result.output
+    np.testing.assert_array_equal(np.asarray(Image.open(tmp_path / "torch.png")),
+                                  np.asarray(Image.open(tmp_path / "numpy.png")))
