@@ -150,7 +150,8 @@ _OPTIONS = [
 @click.option("--unit-frames", type=click.IntRange(1, 10**7), default=1200, show_default=True,
               help="With --cluster: about this many frames per work unit (units start at shot cuts).")
 @click.option("--cpus-per-unit", type=click.FloatRange(min=0, min_open=True), default=1, show_default=True,
-              help="With --cluster: CPUs each unit asks for (synthesis and encoding; on GPU nodes, cores / GPUs).")
+              help="With --cluster: CPUs each worker asks for (synthesis and encoding; a worker per GPU when a "
+                   "model runs: on GPU nodes, cores / GPUs).")
 @click.pass_context
 def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
             unit_frames, cpus_per_unit, **options):
