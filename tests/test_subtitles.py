@@ -353,3 +353,14 @@ def test_a_broken_sidecar_is_skipped_with_a_warning(tmp_path):
     found = read_sources(tmp_path / "m.mkv")
     assert [t.language for t in found.tracks] == ["fre"]
     assert len(found.warnings) == 1 and "m.en.srt" in found.warnings[0]
+
+
+def test_the_torch_path_records_the_same_depths(corpus, tmp_path):
+    """The device path's frames carry tensors: the probe reads them the same way (identical subtitle track)."""
+    tracks_of = {}
+    for backend in ("numpy", "torch"):
+        out = tmp_path / f"{backend}.mkv"
+        convert(corpus / "film.mkv", out, corpus / "depth.mkv", "--layout", "sbs-half", "--backend", backend)
+        tracks_of[backend] = subtitle_packets(out)
+    assert tracks_of["torch"] == tracks_of["numpy"]
+    assert len(tracks_of["torch"]) == 2 * (2 + 2 + 2)
