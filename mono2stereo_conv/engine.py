@@ -331,10 +331,10 @@ class _Conversion:
 
         first, first_pts, state, end = gap
         conv, out, fps = self.converter, self.cfg.output, reader.info.fps
-        frames = self._frames(reader, first, first_pts)
-        head = next(frames, None)  # its time lets a depth file seek to the resume point
+        decoded = self._frames(reader, first, first_pts)
+        head = next(decoded, None)  # its time lets a depth file seek to the resume point
         conv.start(reader.info, resume_index=first, resume_time=head.exact_time if head else None)
-        frames = itertools.chain([head], frames) if head is not None else frames
+        frames = itertools.chain([head], decoded) if head is not None else decoded
         written: list[tuple[int, int, float]] = []  # (index, shot, time) of the frames in the open segment
 
         def finished(segment) -> None:
@@ -355,8 +355,9 @@ class _Conversion:
                 yield item, conv.pictures(item, plan.layout, plan.encode)
 
         total, last_state = first, None
+        items = background(produce(), depth=PREFETCH_FRAMES)
         try:
-            for item, images in background(produce(), depth=PREFETCH_FRAMES):
+            for item, images in items:
                 written.append((item.index, int(item.state["shots"]["shot"]), frame_time(item.frame, fps)))
                 writer.write(images, item.index, item.frame.pts, item.state)
                 total, last_state = total + 1, item.state
@@ -365,6 +366,9 @@ class _Conversion:
         except BaseException:
             writer.abort()
             raise
+        finally:
+            items.close()  # joins the worker thread, then the decode of this range ends (the next range seeks anew)
+            decoded.close()
         return total
 
     def _progress_bar(self, total: int | None, initial: int):
