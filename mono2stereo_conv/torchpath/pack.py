@@ -11,6 +11,10 @@ from __future__ import annotations
 import torch
 
 from ..layouts import Layout
+from ..layouts import half_size_tensor as area_resize_half
+from ..layouts.anaglyph import anaglyph_tensor as anaglyph
+
+__all__ = ["anaglyph", "area_resize_half", "can_pack", "pack"]  # the first two: the layouts' tensor functions
 
 
 def can_pack(layout: Layout) -> bool:
