@@ -1,9 +1,9 @@
 """The ``fast`` hole fill on the CPU (numpy + OpenCV): a COPY, kept for speed, of the reference
 :mod:`mono2stereo_conv.torchpath.fast_fill` (the algorithm is described there).
 
-Why a copy: on the CPU with one thread the torch reference takes 1.5-3x the CPU time of this copy on a 1080p frame
-(``benchmarks/bench_warp.py``; figures in the refactor note), mostly in torch's advanced indexing of small
-tensors; the layered test here reads only the columns within the frame's disparity range before each run where the
+Why a copy: on the CPU the torch reference takes more CPU time than this copy on the 1080p frames of
+``benchmarks/bench_warp.py`` (one thread: +57 % on the synthetic frame, +9 % on Middlebury motorcycle; about twice
+with torch's default threads), mostly in torch's advanced indexing of small tensors; the layered test here reads only the columns within the frame's disparity range before each run where the
 reference runs one ``cummax`` over whole rows (a maximum is exact, so both find the same pixels).
 
 Proof of equality: ``tests/test_fill_copy.py`` asserts every output pixel equal to the reference (synthetic scenes,
