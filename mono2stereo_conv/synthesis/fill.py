@@ -3,8 +3,9 @@
 
 Why a copy: on the CPU the torch reference takes more CPU time than this copy on the 1080p frames of
 ``benchmarks/bench_warp.py`` (one thread: +57 % on the synthetic frame, +9 % on Middlebury motorcycle; about twice
-with torch's default threads), mostly in torch's advanced indexing of small tensors; the layered test here reads only the columns within the frame's disparity range before each run where the
-reference runs one ``cummax`` over whole rows (a maximum is exact, so both find the same pixels).
+with torch's default threads), mostly in torch's advanced indexing of small tensors. The layered test here reads
+only the columns within the frame's disparity range before each run, where the reference runs one ``cummax``
+over whole rows (a maximum is exact, so both find the same pixels).
 
 Proof of equality: ``tests/test_fill_copy.py`` asserts every output pixel equal to the reference (synthetic scenes,
 real pictures, Middlebury motorcycle, uint8 and uint16, every optional input and option set). A change to the fill
