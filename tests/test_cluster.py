@@ -302,7 +302,8 @@ def test_a_killed_gpu_worker_is_replaced_and_the_output_is_unchanged(cluster, mo
                                                                      pictures, monkeypatch):
     for key, value in model_env.items():
         monkeypatch.setenv(key, value)
-    cfg = model_config(tiny_model)
+    # segments of 2 frames: a unit is "in progress" (a finished segment, no entry) for 4 of its 6 frames
+    cfg = merge(model_config(tiny_model), {"output": {"segment_frames": 2}})
     src = shots_clip(tmp_path / "film", 36, (6, 12, 18, 24, 30))[0]
     single = single_run(src, tmp_path / "single" / "film.mkv", cfg, pictures, monkeypatch)
     (pictures / "slow").touch()
@@ -313,7 +314,9 @@ def test_a_killed_gpu_worker_is_replaced_and_the_output_is_unchanged(cluster, mo
     _, stats = _model_run(cfg, [(src, out)])
     killer.join()
     encoded = cluster_hooks.collect(pictures)
-    assert killed and len(encoded) > 36, "the killed unit was not converted again"
+    # the busy worker killed may hold a unit that had encoded nothing yet (then no frame is encoded twice): that
+    # every frame is there, each with the single process's picture, is what shows its unit was converted again
+    assert killed and len(encoded) >= 36
     assert dict(encoded) == single
     assert_same_output(tmp_path / "single" / "film.mkv", out)
     assert killed[0] not in [s["pid"] for s in stats]  # the killed worker was replaced by a new process,
