@@ -40,8 +40,8 @@ import torch
 from torch import nn
 
 __all__ = [
-    "GENERATOR_VERSION", "POOL_SIZE", "RELATIVE_TOLERANCE", "assert_matches", "load_golden", "load_seeded_",
-    "relative_error", "seeded_input", "seeded_state_dict", "seeded_tensor",
+    "FP32_ERROR_FACTOR", "GENERATOR_VERSION", "POOL_SIZE", "RELATIVE_TOLERANCE", "assert_matches", "load_golden",
+    "load_seeded_", "relative_error", "seeded_input", "seeded_state_dict", "seeded_tensor",
 ]
 
 GENERATOR_VERSION = "parity_weights-1"
@@ -146,8 +146,12 @@ def seeded_input(name: str, shape: tuple[int, ...], seed: int, *, unit: bool = F
 # ------------------------------------------------------------------------------------------------ goldens
 
 GOLDEN_DIR = Path(__file__).parent / "data" / "parity"
-#: Largest allowed ``max|ours - golden| / max|golden|`` of one fp32 output.
+#: Largest allowed ``max|ours - golden| / max|golden|`` of one fp32 output (unless its fp32 budget is larger).
 RELATIVE_TOLERANCE = 1e-5
+#: The fp32 budget of an output: this many times its fp32 rounding error (ours in fp32 against ours in fp64). The
+#: golden's own rounding error is of the same size (upstream's fp32 run of the same math), and another torch's
+#: kernels round in another order: 4 covers both with a margin of 2.
+FP32_ERROR_FACTOR = 4.0
 
 
 def load_golden(file_name: str, seed: int) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
@@ -176,12 +180,21 @@ def relative_error(ours: torch.Tensor, golden: torch.Tensor) -> float:
     return float((ours[finite] - golden[finite]).abs().max() / scale)
 
 
-def assert_matches(ours: dict[str, torch.Tensor], goldens: dict[str, torch.Tensor], prefix: str) -> None:
-    """Every golden under ``prefix`` has a counterpart in ``ours`` within :data:`RELATIVE_TOLERANCE`."""
+def assert_matches(ours: dict[str, torch.Tensor], goldens: dict[str, torch.Tensor], prefix: str,
+                   exact: dict[str, torch.Tensor] | None = None) -> None:
+    """Every golden under ``prefix`` has a counterpart in ``ours`` within :data:`RELATIVE_TOLERANCE`.
+
+    With ``exact`` (the same outputs computed in float64), the tolerance of an output is raised to
+    :data:`FP32_ERROR_FACTOR` times its fp32 rounding error on this torch, ``relative_error(ours, exact)``, where
+    that is larger: the fp32 error budget of the chain (see tests/data/parity/README.md, "Tolerance").
+    """
     wanted = sorted(k for k in goldens if k.startswith(prefix + "/"))
     assert wanted, f"no golden under {prefix!r}"
     missing = [k for k in wanted if k[len(prefix) + 1:] not in ours]
     assert not missing, f"outputs not produced by the test: {missing}"
+    tolerance = {k: RELATIVE_TOLERANCE if exact is None else max(
+        RELATIVE_TOLERANCE, FP32_ERROR_FACTOR * relative_error(ours[k[len(prefix) + 1:]], exact[k[len(prefix) + 1:]]))
+        for k in wanted}
     errors = {k: relative_error(ours[k[len(prefix) + 1:]], goldens[k]) for k in wanted}
-    bad = {k: e for k, e in errors.items() if not e <= RELATIVE_TOLERANCE}
-    assert not bad, f"relative error above {RELATIVE_TOLERANCE}: {bad}"
+    bad = {k: f"{e:.2e} > {tolerance[k]:.2e}" for k, e in errors.items() if not e <= tolerance[k]}
+    assert not bad, f"relative error above the tolerance: {bad}"
