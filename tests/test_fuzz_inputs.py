@@ -84,13 +84,13 @@ def fuzz_files(tmp_path_factory) -> list[Path]:
     return files
 
 
-def test_byte_flips_give_input_errors_or_frames_never_crashes_or_hangs(fuzz_files):
-    assert len(fuzz_files) >= 200
-    ctx = mp.get_context("spawn")
+def _outcomes(task, files: list[Path], *args: str) -> dict[str, str]:
+    """``task(file, *args)`` of every file in a pool of two workers with a time limit each; asserts that every
+    outcome is 'ok' or 'InputError' (no other exception, no hang) and returns them by file name."""
     outcomes: dict[str, str] = {}
-    with ctx.Pool(2, maxtasksperchild=60) as pool:
+    with mp.get_context("spawn").Pool(2, maxtasksperchild=60) as pool:
         pool.map(_warm_up, range(2))  # the workers' start-up (imports) is not part of any variant's time limit
-        pending = [(f, pool.apply_async(_read, (str(f),))) for f in fuzz_files]
+        pending = [(f, pool.apply_async(task, (str(f), *args))) for f in files]
         for f, res in pending:
             try:
                 outcomes[f.name] = res.get(timeout=TIME_LIMIT_S)
@@ -100,7 +100,13 @@ def test_byte_flips_give_input_errors_or_frames_never_crashes_or_hangs(fuzz_file
                 break
     bad = {k: v for k, v in outcomes.items() if v not in ("ok", "InputError")}
     assert not bad, f"{len(bad)} of {len(outcomes)} variants failed: {dict(list(bad.items())[:8])}"
-    assert len(outcomes) == len(fuzz_files)
+    assert len(outcomes) == len(files)
+    return outcomes
+
+
+def test_byte_flips_give_input_errors_or_frames_never_crashes_or_hangs(fuzz_files):
+    assert len(fuzz_files) >= 200
+    outcomes = _outcomes(_read, fuzz_files)
     assert 0 < sum(v == "InputError" for v in outcomes.values()) < len(outcomes)  # the flips did something
 
 
@@ -209,21 +215,7 @@ def test_ts_header_corruption_reaches_the_stream_parameters_and_never_crashes(ts
     files, depth = ts_header_files
     # the corruption reaches what the container says: FFmpeg's own prober sees a 0x0 video stream
     assert _ffprobe_video_size(files[0]) == "0,0" and files[0].name == "video_pid_empty.ts"
-    ctx = mp.get_context("spawn")
-    outcomes: dict[str, str] = {}
-    with ctx.Pool(2, maxtasksperchild=60) as pool:
-        pool.map(_warm_up, range(2))
-        pending = [(f, pool.apply_async(_open_and_plan, (str(f), str(depth)))) for f in files]
-        for f, res in pending:
-            try:
-                outcomes[f.name] = res.get(timeout=TIME_LIMIT_S)
-            except mp.TimeoutError:
-                outcomes[f.name] = "hang"
-                pool.terminate()
-                break
-    bad = {k: v for k, v in outcomes.items() if v not in ("ok", "InputError")}
-    assert not bad, f"{len(bad)} of {len(outcomes)} variants failed: {dict(list(bad.items())[:8])}"
-    assert len(outcomes) == len(files)
+    outcomes = _outcomes(_open_and_plan, files, str(depth))
     # a video stream that decodes nothing (no packets, or declared as another codec) is refused, not read as 0x0
     assert all(outcomes[f"{n}.ts"] == "InputError" for n in ("video_pid_empty", "video_as_mpeg2", "pids_swapped"))
 
