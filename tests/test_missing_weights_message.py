@@ -42,3 +42,22 @@ def test_a_missing_checkpoint_error_survives_pickling(tmp_path):
     error = weights.MissingWeights(weights.REGISTRY["vggt-1b"], tmp_path, "not here", "main", hub_failed=True)
     back = pickle.loads(pickle.dumps(error))
     assert str(back) == str(error) and back.entry == error.entry and back.hub_failed
+
+
+def test_every_missing_file_of_the_mono2stereo_filler_is_in_one_block(tmp_path, monkeypatch):
+    from media import depth_ramp, make_depth_video
+
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setenv("M2S_WEIGHTS_DIR", str(tmp_path / "w"))
+    make_video(tmp_path / "in.mp4", n_frames=3, width=32, height=32, audio=False)
+    make_depth_video(tmp_path / "d.mkv", depth_ramp(32, 32, 3))
+    r = CliRunner().invoke(main, ["convert", str(tmp_path / "in.mp4"), "-o", str(tmp_path / "out.mkv"),
+                                  "--depth", str(tmp_path / "d.mkv"), "--inpaint", "mono2stereo"])
+    assert r.exit_code == 2, r.output
+    keys = ["mono2stereo-unet", "sd2-unet-config", "sd2-vae-config", "sd2-vae", "sd2-scheduler-config",
+            "sd2-text-encoder-config", "sd2-text-encoder", "sd2-tokenizer-vocab"]
+    rows = [line.split()[0] for line in r.output.splitlines() if line.startswith("  ") and " @ " in line]
+    assert sorted(rows) == sorted(keys)  # all of them at once, not the first one found missing
+    fetch = next(line for line in r.output.splitlines() if line.startswith("Fetch"))
+    assert sorted(fetch.split("m2s weights download ")[1].split()) == sorted(keys)
+    assert "--inpaint fast" in r.output.splitlines()[-1]

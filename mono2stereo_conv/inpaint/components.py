@@ -473,23 +473,28 @@ def load_components_from_weights_dir(
 
     The text encoder is loaded only when no cached empty-prompt embedding exists for its file and none is given.
     """
-    from ..weights import resolve
+    from ..weights import MissingWeights, missing_block, resolve
 
     chosen = dict(revisions or {})
-
-    def get(key: str) -> Path:
-        return resolve(key, weights_dir=weights_dir, allow_download=allow_download, progress=progress,
-                       revision=chosen.get(key))
-
+    text = ["sd2-text-encoder-config", "sd2-text-encoder", "sd2-tokenizer-vocab"] if text_embedding is None else []
+    paths: dict[str, Path] = {}
+    missing: list[MissingWeights] = []
+    for key in [*text, "mono2stereo-unet", "sd2-unet-config", "sd2-vae-config", "sd2-vae", "sd2-scheduler-config"]:
+        try:
+            paths[key] = resolve(key, weights_dir=weights_dir, allow_download=allow_download, progress=progress,
+                                 revision=chosen.get(key))
+        except MissingWeights as exc:  # every missing file in one block
+            missing.append(exc)
+    if missing:
+        raise WeightsError(missing_block(missing, needed_by="the mono2stereo hole filler (--inpaint mono2stereo)",
+                                         alternative="Or, without these files: --inpaint fast (the default)"))
     if text_embedding is None:
-        text_embedding = cached_empty_text_embedding(
-            get("sd2-text-encoder-config"), get("sd2-text-encoder"), get("sd2-tokenizer-vocab"), cache_dir=cache_dir
-        )
+        text_embedding = cached_empty_text_embedding(*(paths[k] for k in text), cache_dir=cache_dir)
     return load_components(
-        unet_checkpoint=get("mono2stereo-unet"),
-        unet_config=get("sd2-unet-config"),
-        vae_config=get("sd2-vae-config"),
-        vae_weights=get("sd2-vae"),
-        scheduler_config=get("sd2-scheduler-config"),
+        unet_checkpoint=paths["mono2stereo-unet"],
+        unet_config=paths["sd2-unet-config"],
+        vae_config=paths["sd2-vae-config"],
+        vae_weights=paths["sd2-vae"],
+        scheduler_config=paths["sd2-scheduler-config"],
         text_embedding=text_embedding,
     )
