@@ -164,13 +164,18 @@ class TemporalConfig:
             raise ConfigError(f"temporal.scale_reference must be 'frame' or 'window', got {self.scale_reference!r}")
 
 
+FILL_METHODS = ("fast", "temporal", "mono2stereo")
+
+
 @dataclass(frozen=True)
 class FillConfig:
     """How disocclusion holes of the warped view are filled.
 
     Attributes:
-        method: ``"fast"`` (background-aware classical fill, CPU real time) or ``"mono2stereo"`` (the
-            Mono2Stereo SD2 generator, holes only).
+        method: ``"fast"`` (background-aware classical fill, CPU real time), ``"temporal"`` (the background that
+            nearby frames of the shot show, found by optical flow and depth tests, the rest by the fast fill:
+            :mod:`mono2stereo_conv.synthesis.temporal_fill`; numpy backend, 8-bit frames) or ``"mono2stereo"``
+            (the Mono2Stereo SD2 generator, holes only).
         steps: DDIM steps of the diffusion fill. The release uses 50; the default 10 is the DDIM count below which
             Marigold-style pipelines (the release's ``_check_inference_step``) warn, a 5x saving, and only hole
             pixels are kept, where the small differences of fewer steps are least visible. CLI ``--inpaint-steps``.
@@ -183,6 +188,8 @@ class FillConfig:
             of it, the hole mask and the warped content did not change.
         reuse_tolerance: largest per-channel change (0-255 levels) of a valid warped pixel still counted as
             "unchanged" (absorbs codec noise of decoded static shots).
+        temporal_frames: the temporal fill looks at this many frames before and after each frame (same shot).
+        temporal_flow_width: the temporal fill's optical flow runs at most at this width (pixels).
     """
 
     method: str = "fast"
@@ -192,10 +199,16 @@ class FillConfig:
     max_side: int = 1024
     reuse_context: int = 8
     reuse_tolerance: int = 2
+    temporal_frames: int = 4
+    temporal_flow_width: int = 480
 
     def __post_init__(self) -> None:
-        if self.method not in ("fast", "mono2stereo"):
-            raise ConfigError(f"fill.method must be 'fast' or 'mono2stereo', got {self.method!r}")
+        if self.method not in FILL_METHODS:
+            raise ConfigError(f"fill.method must be 'fast', 'temporal' or 'mono2stereo', got {self.method!r}")
+        if not 1 <= self.temporal_frames <= 16:
+            raise ConfigError(f"fill.temporal_frames must be in [1, 16], got {self.temporal_frames}")
+        if not 64 <= self.temporal_flow_width <= 3840:
+            raise ConfigError(f"fill.temporal_flow_width must be in [64, 3840], got {self.temporal_flow_width}")
         if not 1 <= self.steps <= 1000:
             raise ConfigError(f"fill.steps must be in [1, 1000], got {self.steps}")
         if self.feather < 0:
@@ -379,6 +392,9 @@ class ConvertConfig:
     def __post_init__(self) -> None:
         if not (self.device in ("auto", "cpu") or self.device.startswith(("cuda", "mps"))):
             raise ConfigError(f"device must be 'auto', 'cpu', 'cuda[:N]' or 'mps', got {self.device!r}")
+        if self.fill.method == "temporal" and self.synthesis.backend == "torch":
+            raise ConfigError("fill.method 'temporal' runs on the numpy synthesis backend: use backend 'numpy' or "
+                              "'auto' (which picks numpy for it)")
         metric = self.depth.source in METRIC_SOURCES
         self.stereo.mode_for(metric, origin=f"depth source {self.depth.source!r} with stereo mode {self.stereo.mode!r}")
         if self.output.layout == "vr180":

@@ -9,6 +9,7 @@ The path of one frame is :meth:`StereoConverter.process`, read top-down; the sta
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
@@ -30,7 +31,18 @@ from .stages import (
     ViewSynthesis,
 )
 
-__all__ = ["StereoConverter", "StereoFrame", "as_rgb_uint8"]
+__all__ = ["ResumePlan", "StereoConverter", "StereoFrame", "as_rgb_uint8"]
+
+
+@dataclass(frozen=True)
+class ResumePlan:
+    """Where a resumed run decodes from (display ``index``, ``pts``), the state to start the stages with, and the
+    first display index it outputs (``emit_from``)."""
+
+    index: int
+    pts: int | None
+    state: dict | None
+    emit_from: int
 
 
 def as_rgb_uint8(image: Any, index: int = 0) -> np.ndarray:
@@ -93,9 +105,12 @@ class StereoConverter:
 
     @property
     def uses_torch_path(self) -> bool:
-        """Whether the frames go through the torch path: ``synthesis.backend`` torch, or auto on a CUDA device."""
+        """Whether the frames go through the torch path: ``synthesis.backend`` torch, or auto on a CUDA device (not
+        with the temporal fill, which runs on the numpy path)."""
         backend = self.config.synthesis.backend
         if backend == "auto":
+            if self.config.fill.method == "temporal":
+                return False
             from .devices import resolve_device
 
             return resolve_device(self.config.device).type == "cuda"
@@ -112,8 +127,8 @@ class StereoConverter:
 
     def _make_filler(self):
         fill = self.config.fill
-        if fill.method == "fast":
-            return "fast"
+        if fill.method in ("fast", "temporal"):
+            return fill.method  # the temporal fill is a synthesis stage of its own (stages.temporal)
         from .devices import low_precision_dtype, resolve_device
         from .inpaint import Mono2StereoInpainter
 
@@ -132,14 +147,25 @@ class StereoConverter:
         self._info = info
 
     # -- processing ----------------------------------------------------------------------------------------
-    def process(self, frames: Iterable[Frame], state: dict | None = None) -> Iterator[StereoFrame]:
+    def process(self, frames: Iterable[Frame], state: dict | None = None, *,
+                emit_from: int = 0) -> Iterator[StereoFrame]:
         """Stream decoded frames through every stage, in display order.
 
         Call :meth:`start` first. ``state`` is the ``StereoFrame.state`` of the last frame before ``frames``
-        (resume); None starts the video afresh. Output lags input by the statistics' look-ahead window;
-        everything is flushed at the end.
+        (resume), or the ``state`` of a :meth:`resume_plan`; None starts the video afresh. Frames before display
+        index ``emit_from`` are context only (a resume plan's look-back): nothing is output for them. Output lags
+        input by the statistics' look-ahead window (and the temporal fill's); everything is flushed at the end.
         """
-        return self.render(self.analyse(frames, state))
+        return self.render(self.analyse(frames, state), state=state, emit_from=emit_from)
+
+    def resume_plan(self, state: dict | None, index: int, pts: int | None) -> ResumePlan:
+        """Where a run that continues after the output ``state`` (the last finished frame's; its successor has
+        display index ``index`` and pts ``pts``) starts decoding: at ``index`` itself, or for the temporal fill at
+        the first frame of its look-back, with the analysis state before it."""
+        lookback = (state or {}).get("temporal_fill")
+        if lookback is None or self.config.fill.method != "temporal":
+            return ResumePlan(index, pts, state, index)
+        return ResumePlan(int(lookback["index"]), lookback["pts"], lookback["state"], index)
 
     def analyse(self, frames: Iterable[Frame], state: dict | None = None, *,
                 from_index: int = 0) -> Iterator[DisparityRecord]:
@@ -162,10 +188,18 @@ class StereoConverter:
                                   zero_percentile=cfg.stereo.zero_percentile)(records)
         return mapping(cfg.stereo, size, state.get("mapping"))(records)
 
-    def render(self, records: Iterable[DisparityRecord]) -> Iterator[StereoFrame]:
-        """The per-frame half of :meth:`process`: synthesis (stateless but for the filler)."""
+    def render(self, records: Iterable[DisparityRecord], *, state: dict | None = None,
+               emit_from: int = 0) -> Iterator[StereoFrame]:
+        """The per-frame half of :meth:`process`: synthesis (stateless but for the filler; the temporal fill also
+        takes the analysis ``state`` before the first record and emits from display index ``emit_from``)."""
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
+        if self.config.fill.method == "temporal" and not isinstance(self._filler, str | type(None)):
+            raise ValueError("a filler object cannot be combined with fill.method 'temporal'")
+        if self._filler == "temporal":
+            from .stages.temporal import TemporalViewSynthesis
+
+            return TemporalViewSynthesis(self.config.stereo, self.config.fill, state, emit_from)(records)
         _, _, synthesis = self._backend_stages()
         return synthesis(self.config.stereo, self._filler)(records)
 

@@ -279,27 +279,27 @@ class _Conversion:
         if not keep_work:
             manifest.remove()
 
-    def _frames(self, reader, manifest: Manifest) -> Iterator[Frame]:
-        start = manifest.next_index
+    def _frames(self, reader, start: int, start_pts: int | None) -> Iterator[Frame]:
         if isinstance(reader, ImageReader):
             for f in reader.frames(start_index=start):
                 f.pts, f.time_base = f.index, IMAGE_TIME_BASE
                 yield f
         else:
-            yield from reader.frames(start_pts=manifest.resume_pts, start_index=start, high_bit_depth=self.deep)
+            yield from reader.frames(start_pts=start_pts, start_index=start, high_bit_depth=self.deep)
 
     def _encode(self, reader, plan: OutputPlan, manifest: Manifest) -> int:
         """Decode, convert, pack and encode every frame not yet in a finished segment; returns the frame total."""
         conv, out = self.converter, self.cfg.output
-        frames = self._frames(reader, manifest)
+        resume = conv.resume_plan(manifest.resume_state, manifest.next_index, manifest.resume_pts)
+        frames = self._frames(reader, resume.index, resume.pts)
         head = next(frames, None)  # its time lets a depth file seek to the resume point
-        conv.start(reader.info, resume_index=manifest.next_index, resume_time=head.exact_time if head else None)
+        conv.start(reader.info, resume_index=resume.index, resume_time=head.exact_time if head else None)
         frames = itertools.chain([head], frames) if head is not None else frames
         writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, len(manifest.segments),
                                manifest.add)
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
-            for item in conv.process(frames, manifest.resume_state):
+            for item in conv.process(frames, resume.state, emit_from=resume.emit_from):
                 yield item, conv.pictures(item, plan.layout, plan.encode)
 
         total, state = manifest.next_index, None

@@ -12,7 +12,17 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from ..config import ANAGLYPHS, BACKENDS, CODECS, DEPTH_SOURCES, LAYOUTS, ConvertConfig, build_config, load_preset
+from ..config import (
+    ANAGLYPHS,
+    BACKENDS,
+    CODECS,
+    DEPTH_SOURCES,
+    FILL_METHODS,
+    LAYOUTS,
+    ConvertConfig,
+    build_config,
+    load_preset,
+)
 from ..encoders import X264_PRESETS
 from ..errors import M2SError
 from ..naming import BATCH_STYLE, styled_path
@@ -121,7 +131,9 @@ _OPTIONS = [
         help="Comfort limit behind the screen, % of the width."),
     _opt("--symmetric/--left-untouched", param="symmetric",
         help="Synthesise both eyes, or keep the input as the left eye."),
-    _opt("--inpaint", param="inpaint", type=click.Choice(["fast", "mono2stereo"]), help="Hole filling."),
+    _opt("--inpaint", param="inpaint", type=click.Choice(list(FILL_METHODS)),
+        help="Hole filling: fast (from the row), temporal (from nearby frames of the shot, then fast), mono2stereo "
+             "(diffusion)."),
     _opt("--inpaint-steps", param="inpaint_steps", type=click.IntRange(1, 1000), help="DDIM steps of mono2stereo."),
     _opt("--segment-frames", param="segment_frames", type=click.IntRange(1, 100000), help="Frames per resumable segment."),
     _opt("--name-style", param="name_style", type=click.Choice(NAME_STYLES),

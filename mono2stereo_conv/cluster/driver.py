@@ -124,7 +124,7 @@ def unit_resources(cfg: ConvertConfig, cluster_gpus: float, cpus_per_unit: float
     of the cores); plus one GPU when a model runs (depth model or diffusion fill) and the cluster has GPUs."""
     if not cpus_per_unit > 0:
         raise ValueError(f"cpus_per_unit must be > 0, got {cpus_per_unit}")
-    model = cfg.depth.source != "file" or cfg.fill.method != "fast"
+    model = cfg.depth.source != "file" or cfg.fill.method == "mono2stereo"
     gpu = model and cfg.device != "cpu" and cluster_gpus >= 1
     return {"num_cpus": cpus_per_unit, "num_gpus": 1 if gpu else 0}
 

@@ -1,0 +1,157 @@
+"""The temporal hole fill: background from nearby frames of the shot, on rendered synthetic stereo video."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from mono2stereo_conv.cli import main
+from mono2stereo_conv.config import ConfigError, StereoConfig, build_config
+from mono2stereo_conv.engine import convert_file
+from mono2stereo_conv.io.reader import Frame
+from mono2stereo_conv.stages.records import DisparityRecord
+from mono2stereo_conv.stages.temporal import TemporalViewSynthesis
+from mono2stereo_conv.synthesis import synthesize_view
+
+from media import decoded_frames
+from synthetic_scenes import scenes, write_clip
+
+
+@pytest.fixture(scope="module")
+def sequences():
+    return scenes((120, 200), 12)
+
+
+def _records(seq, first=0, end=None):
+    end = len(seq.left) if end is None else end
+    return [DisparityRecord(Frame(rgb=seq.left[i], index=i), seq.disparity[i], i == first or i in seq.cuts,
+                            {"frame": i}) for i in range(first, end)]
+
+
+def _temporal(seq, first=0, end=None, **fill):
+    cfg = build_config(overrides={"fill": {"method": "temporal", **fill}})
+    return [out.right for out in TemporalViewSynthesis(StereoConfig(), cfg.fill)(_records(seq, first, end))]
+
+
+def _hole_psnr(outputs, seq, start=0):
+    errors = []
+    for i, right in enumerate(outputs, start=start):
+        _, holes = synthesize_view(seq.left[i], seq.disparity[i], "none")
+        errors.append(((right.astype(np.float64) - seq.right[i]) ** 2)[holes])
+    return 10 * np.log10(255.0**2 / np.concatenate(errors).mean())
+
+
+def _fast(seq):
+    return [synthesize_view(seq.left[i], seq.disparity[i])[0] for i in range(len(seq.left))]
+
+
+@pytest.mark.parametrize("name", ["lateral", "crossing"])
+def test_temporal_beats_fast_on_hole_psnr_where_the_background_is_seen(sequences, name):
+    seq = sequences[name]
+    temporal, fast = _hole_psnr(_temporal(seq), seq), _hole_psnr(_fast(seq), seq)
+    assert temporal > fast + 1.0, (temporal, fast)
+
+
+def test_static_shot_is_the_fast_fill_exactly(sequences):
+    seq = sequences["static"]
+    for a, b in zip(_temporal(seq), _fast(seq), strict=True):
+        assert np.array_equal(a, b)  # nothing moves: no frame shows more than this one, the fast fill does it all
+
+
+def test_never_uses_pixels_across_a_cut(sequences):
+    seq = sequences["cut"]
+    cut = seq.cuts[0]
+    together = _temporal(seq)
+    assert all(np.array_equal(a, b) for a, b in zip(together[:cut], _temporal(seq, 0, cut), strict=True))
+    assert all(np.array_equal(a, b) for a, b in zip(together[cut:], _temporal(seq, cut), strict=True))
+
+    def green(img):  # the second shot's tint: red and blue at a quarter of green
+        rgb = img.astype(np.float64)
+        return (rgb[..., 1] > 60) & (rgb[..., 0] < 0.3 * rgb[..., 1]) & (rgb[..., 2] < 0.3 * rgb[..., 1])
+
+    for i, right in enumerate(together[:cut]):
+        _, holes = synthesize_view(seq.left[i], seq.disparity[i], "none")
+        assert not (green(right) & holes).any(), f"frame {i}: a green pixel of the next shot in a hole"
+    assert green(together[cut]).mean() > 0.3  # the test can see the second shot's colour
+
+
+def test_look_back_and_look_ahead_are_settings(sequences):
+    seq = sequences["lateral"]
+    one, four = _temporal(seq, temporal_frames=1), _temporal(seq)
+    assert _hole_psnr(four, seq) > _hole_psnr(one, seq)
+
+
+def test_a_resumed_run_starts_from_its_look_back(sequences):
+    seq = sequences["crossing"]
+    cfg = build_config(overrides={"fill": {"method": "temporal"}})
+    full = list(TemporalViewSynthesis(StereoConfig(), cfg.fill)(_records(seq)))
+    resume_at = 7
+    lookback = full[resume_at - 1].state["temporal_fill"]
+    assert lookback["index"] == resume_at - cfg.fill.temporal_frames
+    assert lookback["state"] == {"frame": lookback["index"] - 1}
+    rest = list(TemporalViewSynthesis(StereoConfig(), cfg.fill, lookback["state"], resume_at)(
+        _records(seq, lookback["index"])))
+    assert [o.index for o in rest] == list(range(resume_at, len(seq.left)))
+    for a, b in zip(full[resume_at:], rest, strict=True):
+        assert np.array_equal(a.right, b.right) and a.state == b.state
+
+
+def test_config_checks():
+    with pytest.raises(ConfigError, match="numpy"):
+        build_config(overrides={"fill": {"method": "temporal"}, "synthesis": {"backend": "torch"}})
+    with pytest.raises(ConfigError, match="temporal_frames"):
+        build_config(overrides={"fill": {"temporal_frames": 0}})
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("temporal_clip")
+    seq = scenes((96, 160), 20)["crossing"]
+    video, depth = folder / "crossing.mp4", folder / "crossing_depth.mkv"
+    write_clip(seq, video, depth)
+    return video, depth
+
+
+def _config(depth, method):
+    return build_config(overrides={
+        "depth": {"source": "file", "path": str(depth)}, "fill": {"method": method}, "device": "cpu",
+        "output": {"codec": "libx264", "preset": "ultrafast", "crf": 0, "segment_frames": 4}})
+
+
+def test_an_interrupted_conversion_resumed_is_the_uninterrupted_one(clip, tmp_path, monkeypatch):
+    from mono2stereo_conv.io import segments
+
+    video, depth = clip
+    ref, dst = tmp_path / "ref.mkv", tmp_path / "out.mkv"
+    assert convert_file(video, ref, _config(depth, "temporal"), progress=False).status == "ok"
+    fast = tmp_path / "fast.mkv"
+    assert convert_file(video, fast, _config(depth, "fast"), progress=False).status == "ok"
+    assert any(not np.array_equal(a, b) for a, b in zip(decoded_frames(ref), decoded_frames(fast), strict=True))
+    real_write, calls = segments.SegmentWriter.write, []
+
+    def interrupted(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 11:  # two segments of 4 finished, the third open
+            raise KeyboardInterrupt
+        return real_write(self, *a, **k)
+
+    monkeypatch.setattr(segments.SegmentWriter, "write", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        convert_file(video, dst, _config(depth, "temporal"), progress=False)
+    monkeypatch.setattr(segments.SegmentWriter, "write", real_write)
+    report = convert_file(video, dst, _config(depth, "temporal"), progress=False, resume=True)
+    assert report.status == "ok" and report.resumed_from == 8
+    for a, b in zip(decoded_frames(dst), decoded_frames(ref), strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_cli_default_options_with_progress_bars(clip, tmp_path, monkeypatch):
+    monkeypatch.delenv("TQDM_DISABLE", raising=False)
+    video, depth = clip
+    out = tmp_path / "out.mkv"
+    r = CliRunner().invoke(main, ["convert", str(video), "-o", str(out), "--depth", str(depth),
+                                  "--inpaint", "temporal"])
+    assert r.exit_code == 0, r.output
+    frames = decoded_frames(out)
+    assert len(frames) == 20 and frames[0].shape == (96, 320, 3)
