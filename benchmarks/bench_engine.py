@@ -2,11 +2,12 @@
 
 1. Throughput: a 1080p clip converted with the ``file`` depth source and the ``fast`` fill to full SBS with
    libx264 ``veryfast``, as a ratio against a bare PyAV decode + encode of the same output size (3840x1080,
-   libx264 veryfast), both measured in this run. Target: ratio >= 0.7.
+   libx264 veryfast), both measured in this run. Target: ratio >= 0.7 (``--inpaint temporal``: the temporal fill,
+   target >= 0.6).
 2. Memory: peak RSS of a full conversion of a 10 s and a 60 s clip (each in a fresh process); the peak must
    not grow with the length (within 10 %).
 
-    python benchmarks/bench_engine.py [--frames 90] [--mem-size 640x360]
+    python benchmarks/bench_engine.py [--frames 90] [--mem-size 640x360] [--inpaint fast|temporal]
 """
 
 from __future__ import annotations
@@ -78,11 +79,11 @@ def bare_decode_encode(src: Path, dst: Path) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def ours(src: Path, depth: Path, dst: Path) -> float:
+def ours(src: Path, depth: Path, dst: Path, inpaint: str = "fast") -> float:
     from mono2stereo_conv.config import build_config
     from mono2stereo_conv.engine import convert_file
 
-    cfg = build_config(overrides={"depth": {"source": "file", "path": str(depth)},
+    cfg = build_config(overrides={"depth": {"source": "file", "path": str(depth)}, "fill": {"method": inpaint},
                                   "output": {"layout": "sbs-full", "codec": "libx264", "preset": "veryfast", "crf": 18},
                                   "device": "cpu"})
     rep = convert_file(src, dst, cfg, progress=False)
@@ -110,6 +111,7 @@ def main() -> None:
     ap.add_argument("--child", action="store_true")
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--inpaint", default="fast", choices=["fast", "temporal"], help="the fill of the throughput run")
     ap.add_argument("--src"), ap.add_argument("--depth"), ap.add_argument("--dst")
     args = ap.parse_args()
     if args.child:
@@ -132,12 +134,12 @@ def throughput(args: argparse.Namespace, tmp: Path) -> None:
 
     forward_warp(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8), np.float32))  # compile the CPU kernel once
     base = bare_decode_encode(src, tmp / "bare.mp4")
-    mine = ours(src, depth, tmp / "ours.mp4")
+    mine = ours(src, depth, tmp / "ours.mp4", args.inpaint)
     base2 = bare_decode_encode(src, tmp / "bare2.mp4")
     base = (base + base2) / 2
     print(f"1080p -> 3840x1080 SBS, libx264 veryfast, {args.frames} frames")
     print(f"  bare PyAV decode+encode : {base:6.2f} fps")
-    print(f"  m2s (file depth, fast)  : {mine:6.2f} fps")
+    print(f"  m2s (file depth, {args.inpaint:8s}): {mine:6.2f} fps")
     print(f"  ratio                   : {mine / base:6.3f}  (target >= 0.7)")
 
 

@@ -199,7 +199,7 @@ class FillConfig:
     max_side: int = 1024
     reuse_context: int = 8
     reuse_tolerance: int = 2
-    temporal_frames: int = 4
+    temporal_frames: int = 8
     temporal_flow_width: int = 480
 
     def __post_init__(self) -> None:

@@ -78,13 +78,13 @@ def test_never_uses_pixels_across_a_cut(sequences):
 
 def test_look_back_and_look_ahead_are_settings(sequences):
     seq = sequences["lateral"]
-    one, four = _temporal(seq, temporal_frames=1), _temporal(seq)
-    assert _hole_psnr(four, seq) > _hole_psnr(one, seq)
+    one, four = _temporal(seq, temporal_frames=1), _temporal(seq, temporal_frames=4)
+    assert _hole_psnr(four, seq) > _hole_psnr(one, seq) + 0.5
 
 
 def test_a_resumed_run_starts_from_its_look_back(sequences):
     seq = sequences["crossing"]
-    cfg = build_config(overrides={"fill": {"method": "temporal"}})
+    cfg = build_config(overrides={"fill": {"method": "temporal", "temporal_frames": 4}})
     full = list(TemporalViewSynthesis(StereoConfig(), cfg.fill)(_records(seq)))
     resume_at = 7
     lookback = full[resume_at - 1].state["temporal_fill"]

@@ -5,8 +5,8 @@ end came first; it sees the left views and disparities of t-k ... t+k of its own
 the optical flows between t and each of them (:mod:`mono2stereo_conv.synthesis.temporal_fill`). Output lags input by
 k more frames than the statistics' window.
 
-Memory: at most 2k + 1 records (frame and output-size disparity) and their flow pictures, plus 2 flow fields on the
-flow grid per pair of frames in the window.
+Memory: at most 2k + 1 records (frame and output-size disparity) and their flow pictures, plus the flow fields (float16,
+on the flow grid) of the pairs of frames in the window: about 0.4 GB at 1080p with k = 8.
 
 Resume: the look-back is rebuilt, not stored. Each output's ``state["temporal_fill"]`` names the first frame of the
 look-back a continuation needs (``index``, ``pts``) and the analysis state just before it (``state``); the engine
@@ -77,7 +77,7 @@ class TemporalViewSynthesis:
     def _flow(self, a: _Entry, b: _Entry) -> np.ndarray:
         key = (a.rec.frame.index, b.rec.frame.index)
         if key not in self._flows:
-            self._flows[key] = dense_flow(a.grey, b.grey)
+            self._flows[key] = dense_flow(a.grey, b.grey).astype(np.float16)  # half the memory; ample precision
         return self._flows[key]
 
     def _emit(self, window: deque[_Entry], position: int) -> Iterator[StereoFrame]:

@@ -12,7 +12,8 @@ occluder. The candidate is ``left_s`` at ``(q, y) + flow``; it is accepted only 
   and not nearer than the far side;
 * forward-backward test: the flow s -> t at the far-side pixel's position in s brings it back within tolerance.
 
-The nearest frame in time with an accepted candidate gives the pixel its colour (bilinear). What no frame shows
+The accepted candidates (bilinear samples) are averaged, each weighted by 1 / |s - t|, so that a pixel changes
+gradually as the window slides. What no frame shows
 is handed, with the warped view completed by the found pixels (at their disparity), to the fast fill
 (:func:`~mono2stereo_conv.synthesis.fill.fast_fill`), which fills it and blends its seams as usual. Frames are
 (H, W, 3) uint8 RGB; disparities (H, W) float32 pixels in the synthesis convention (``left[y, x] ~ right[y, x - d]``).
@@ -36,6 +37,7 @@ FAR_TOLERANCE = 0.3  # ... and not nearer than the far side by more than this sh
 FLOW_OFFSETS = (4, 6, 9, 13, 18)  # the background's flow is read at these flow-grid columns past the silhouette
 REFINE_PX = 3  # block-matching search around the flow's horizontal motion (full-resolution pixels)
 STRIP_PX = 8  # columns of visible background matched
+REMAP_COLUMNS = 4096
 FB_TOLERANCE_PX = 1.5  # forward-backward tolerance (full-resolution pixels), plus 10 % of the motion
 
 
@@ -163,11 +165,16 @@ def _refine(left: np.ndarray, other: np.ndarray, runs: _Runs, motion: np.ndarray
 
 
 def _bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    if not xs.size:
+    """(N, 3) float32 bilinear samples of ``image`` at the points (border replicated)."""
+    n = xs.size
+    if not n:
         return np.zeros((0, image.shape[2]), np.float32)
-    mx = xs.astype(np.float32).reshape(1, -1)
-    my = ys.astype(np.float32).reshape(1, -1)
-    return cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0].astype(np.float32)
+    side = -(-n // REMAP_COLUMNS) * REMAP_COLUMNS  # cv2.remap maps are limited to 32767 columns
+    mx, my = np.zeros(side, np.float32), np.zeros(side, np.float32)
+    mx[:n], my[:n] = xs, ys
+    shape = (side // REMAP_COLUMNS, REMAP_COLUMNS)
+    out = cv2.remap(image, mx.reshape(shape), my.reshape(shape), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(side, -1)[:n].astype(np.float32)
 
 
 def _footprint_disparity(disparity: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -215,15 +222,14 @@ def find_background(left: np.ndarray, disparity: np.ndarray, holes: np.ndarray, 
     found = np.zeros(ys.size, dtype=bool)
     colour = np.zeros((ys.size, 3), np.float32)
     found_d = np.zeros(ys.size, np.float32)
-    for nb in sorted(neighbours, key=lambda n: (abs(n.offset), n.offset > 0)):
-        open_runs = np.flatnonzero(np.bincount(runs.run[~found], minlength=runs.row.size))
-        if not open_runs.size:
-            break
+    total = np.zeros(ys.size, np.float32)
+    open_runs = np.arange(runs.row.size)
+    for nb in neighbours:
         motion = np.full((runs.row.size, 2), np.nan, np.float32)
         motion[open_runs], consistent = _motion(nb, left, _subset(runs, open_runs), cols[open_runs],
                                                 surface[open_runs], scale)
         motion[open_runs[~consistent]] = np.nan
-        todo = np.flatnonzero(~found & np.isfinite(motion[runs.run, 0]))
+        todo = np.flatnonzero(np.isfinite(motion[runs.run, 0]))
         v = motion[runs.run[todo]]
         px, py = q[todo] + v[:, 0], ys[todo] + v[:, 1]
         inside = (px >= 0) & (px <= width - 1) & (py >= 0) & (py <= height - 1)
@@ -232,9 +238,13 @@ def find_background(left: np.ndarray, disparity: np.ndarray, holes: np.ndarray, 
         not_nearer = d_s <= far_d[todo] + np.maximum(1.0, FAR_TOLERANCE * step[todo])
         ok = inside & farther & not_nearer
         hit = todo[ok]
-        colour[hit] = _bilinear(nb.left, px[ok], py[ok])
-        found_d[hit] = d_s[ok]
+        weight = np.float32(1.0 / abs(nb.offset))
+        colour[hit] += weight * _bilinear(nb.left, px[ok], py[ok])
+        found_d[hit] += weight * d_s[ok]
+        total[hit] += weight
         found[hit] = True
+    colour[found] /= total[found, None]
+    found_d[found] /= total[found]
     return ys[found], runs.xs[found], colour[found], found_d[found]
 
 
