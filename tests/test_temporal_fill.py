@@ -155,3 +155,19 @@ def test_cli_default_options_with_progress_bars(clip, tmp_path, monkeypatch):
     assert r.exit_code == 0, r.output
     frames = decoded_frames(out)
     assert len(frames) == 20 and frames[0].shape == (96, 320, 3)
+
+
+def test_symmetric_stereo_fills_both_eyes(sequences):
+    from mono2stereo_conv.synthesis import synthesize_pair
+
+    stereo = StereoConfig(symmetric=True)
+    fill = build_config(overrides={"fill": {"method": "temporal"}}).fill
+    for name in ("static", "crossing"):
+        seq = sequences[name]
+        outs = list(TemporalViewSynthesis(stereo, fill)(_records(seq)))
+        pairs = [synthesize_pair(seq.left[i], seq.disparity[i], stereo) for i in range(len(seq.left))]
+        same = [np.array_equal(o.left, p[0]) and np.array_equal(o.right, p[1]) for o, p in zip(outs, pairs, strict=True)]
+        # static: nothing to find, so exactly the fast fill's pair; crossing: both eyes take background from the film
+        assert all(same) if name == "static" else not any(same)
+        if name == "crossing":
+            assert any(not np.array_equal(o.left, p[0]) for o, p in zip(outs, pairs, strict=True))
