@@ -166,7 +166,8 @@ def test_symmetric_stereo_fills_both_eyes(sequences):
         seq = sequences[name]
         outs = list(TemporalViewSynthesis(stereo, fill)(_records(seq)))
         pairs = [synthesize_pair(seq.left[i], seq.disparity[i], stereo) for i in range(len(seq.left))]
-        same = [np.array_equal(o.left, p[0]) and np.array_equal(o.right, p[1]) for o, p in zip(outs, pairs, strict=True)]
+        same = [np.array_equal(o.left, p[0]) and np.array_equal(o.right, p[1])
+                for o, p in zip(outs, pairs, strict=True)]
         # static: nothing to find, so exactly the fast fill's pair; crossing: both eyes take background from the film
         assert all(same) if name == "static" else not any(same)
         if name == "crossing":
