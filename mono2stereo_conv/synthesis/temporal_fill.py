@@ -38,6 +38,7 @@ FLOW_OFFSETS = (4, 6, 9, 13, 18)  # the background's flow is read at these flow-
 REFINE_PX = 3  # block-matching search around the flow's horizontal motion (full-resolution pixels)
 STRIP_PX = 8  # columns of visible background matched
 REMAP_COLUMNS = 4096
+SMOOTH_ROWS = 2  # the block-matched shifts are averaged over this many flow-grid rows either way
 FB_TOLERANCE_PX = 1.5  # forward-backward tolerance (full-resolution pixels), plus 10 % of the motion
 
 
@@ -203,8 +204,29 @@ def _motion(nb: Neighbour, left: np.ndarray, runs: _Runs, cols: np.ndarray, surf
     motion = _background_motion(nb.flow_to, runs, cols, surface, scale)
     back = _background_motion(nb.flow_back, runs, cols + motion[:, :1], surface, scale)
     consistent = np.hypot(*(motion + back).T) <= FB_TOLERANCE_PX + 0.1 * np.hypot(*motion.T)
-    motion[:, 0] = _refine(left, nb.left, runs, motion)
+    refined = _refine(left, nb.left, runs, motion)
+    motion[:, 0] += _smooth_over_rows(runs, refined - motion[:, 0], left.shape[:2], scale)
     return motion, consistent
+
+
+def _smooth_over_rows(runs: _Runs, values: np.ndarray, size: tuple[int, int], scale: float) -> np.ndarray:
+    """(runs,) ``values`` averaged over the runs of the same silhouette side within ``SMOOTH_ROWS`` flow-grid rows
+    and one grid column (one row's block match alone is noisy: neighbouring rows would tear apart)."""
+    height, width = (max(1, round(v / scale)) + 1 for v in size)
+    gy = np.clip(np.rint(runs.row / scale).astype(np.int64), 0, height - 1)
+    gx = np.clip(np.rint((runs.far_col + runs.far_d) / scale).astype(np.int64), 0, width - 1)
+    out = np.empty_like(values)
+    for side in (-1, 1):
+        pick = runs.direction == side
+        total = np.zeros((height, width), np.float32)
+        count = np.zeros((height, width), np.float32)
+        np.add.at(total, (gy[pick], gx[pick]), values[pick])
+        np.add.at(count, (gy[pick], gx[pick]), 1.0)
+        box = (3, 2 * SMOOTH_ROWS + 1)
+        total = cv2.boxFilter(total, -1, box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        count = cv2.boxFilter(count, -1, box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        out[pick] = total[gy[pick], gx[pick]] / np.maximum(count[gy[pick], gx[pick]], 1.0)
+    return out
 
 
 def find_background(left: np.ndarray, disparity: np.ndarray, holes: np.ndarray, order: np.ndarray,
