@@ -1,24 +1,15 @@
 """Temporal hole fill: a disocclusion takes the background that nearby frames of the same shot show.
 
-The right view's hole at frame t hides background that the left view of another frame s often shows (a camera move
-or a moving object uncovers it). For every hole run of the warped right view, the run's far side (the valid
-neighbour of smaller warped disparity ``d_far``) is a background pixel whose left-view column is known exactly
-(right column + warped disparity); a hole pixel at right column x hides the background point at left column
-``q = x + d_far``. Its motion t -> s is taken as the dense optical flow (OpenCV DIS, at ``flow_width`` columns) of
-that far-side pixel a few columns past the silhouette, where the flow follows the background and not the
-occluder. The candidate is ``left_s`` at ``(q, y) + flow``; it is accepted only when
-
-* depth test: its disparity in s is smaller (farther) than the occluder's disparity at ``q`` in t, by a margin,
-  and not nearer than the far side;
-* forward-backward test: the flow s -> t at the far-side pixel's position in s brings it back within tolerance.
-
-The accepted candidates (bilinear samples) are averaged, each weighted by 1 / |s - t|, so that a pixel changes
-gradually as the window slides. What no frame shows
-is handed, with the warped view completed by the found pixels (at their disparity), to the fast fill
-(:func:`~mono2stereo_conv.synthesis.fill.fast_fill`), which fills it and blends its seams as usual. Frames are
-(H, W, 3) uint8 RGB; disparities (H, W) float32 pixels in the synthesis convention (``left[y, x] ~ right[y, x - d]``).
-The caller (:class:`~mono2stereo_conv.stages.temporal.TemporalViewSynthesis`) keeps the window of frames and
-never passes frames of another shot.
+Per hole run of the warped right view, the far side (the valid neighbour of smaller warped disparity ``d_far``) is a
+background pixel whose left-view column is exact; a hole pixel at right column x hides the background at left
+column ``q = x + d_far``. Its motion t -> s is the DIS optical flow (at ``temporal_flow_width`` columns) of the far
+surface a few columns past the silhouette (where it follows the background, not the occluder), refined by
+block-matching the visible background strip and averaged over neighbouring rows. The candidate ``left_s`` at
+``(q, y) + motion`` is accepted when it is farther than the occluder and not nearer than the far side (depth test)
+and the flow s -> t brings the motion back (forward-backward test). Accepted candidates are averaged with weight
+1 / |s - t|; the rest goes to :func:`~mono2stereo_conv.synthesis.fill.fast_fill` with the found pixels as valid at
+their disparity. Frames (H, W, 3) uint8 RGB, disparities (H, W) float32 pixels (``left[y, x] ~ right[y, x - d]``).
+The caller (:class:`~mono2stereo_conv.stages.temporal.TemporalViewSynthesis`) holds the window, one shot only.
 """
 
 from __future__ import annotations
