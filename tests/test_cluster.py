@@ -191,3 +191,20 @@ def test_driver_killed_then_resume_reuses_finished_units(cluster, tmp_path, pict
     resumed = dict(cluster_hooks.collect(pictures))
     assert len(resumed) == 48 - 8 * reused and resumed.items() <= single.items()
     assert_same_output(tmp_path / "single" / "film.mkv", out)
+
+
+def test_temporal_fill_on_the_cluster_equals_the_single_process_run(cluster, tmp_path, pictures, monkeypatch):
+    import dataclasses
+
+    from mono2stereo_conv.config import FillConfig
+
+    src, depth = shots_clip(tmp_path / "film", 40, (9, 17))
+    cfg = dataclasses.replace(lossless_config(depth), fill=FillConfig(method="temporal", temporal_frames=3))
+    single = single_run(src, tmp_path / "single" / "film.mkv", cfg, pictures, monkeypatch)
+    out = tmp_path / "multi" / "film.mkv"
+    reports = convert_on_cluster(cfg, [(src, out)], "local:2", unit_frames=6, progress=False, keep_work=True)
+    assert reports[0].status == "ok", reports[0].message
+    plan = json.loads((out.parent / ".film.mkv.m2s-work" / "plan.json").read_text())
+    assert all(u["first"] == u["shot_start"] for u in plan["units"])  # whole shots: no unit needs a look-back
+    assert dict(cluster_hooks.collect(pictures)) == single
+    assert_same_output(tmp_path / "single" / "film.mkv", out)
