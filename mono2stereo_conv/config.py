@@ -22,6 +22,7 @@ from .layouts.anaglyph import METHODS as ANAGLYPHS
 from .naming import STYLES as NAME_STYLES
 
 LAYOUTS = layouts.names()
+IMAGE_FORMATS = ("png", "jpg", "webp", "tiff", "mpo")  # photo outputs (mono2stereo_conv.photo)
 CODECS = tuple(encoders.ENCODERS)
 DEPTH_SOURCES = ("stereovggt", "file")
 
@@ -321,6 +322,9 @@ class OutputConfig:
         vr_fov: vr180 only: horizontal angle in degrees the flat frame's virtual screen spans (None = 90, iw3's).
         vr_distance: vr180 only: distance of the virtual screen in metres (None = 1.5): the eyes converge on
             it, so zero parallax sits at this distance and the behind-the-screen limit must not pass infinity.
+        image_format: photos in a batch: ``png``, ``jpg``, ``webp``, ``tiff`` or ``mpo`` (the two eyes as a stereo
+            MP file); None = the input's format (PNG for a 16-bit photo). A single ``-o`` name's extension decides.
+        image_quality: JPEG / WebP / MPO quality (1..100).
     """
 
     layout: str = "sbs-full"
@@ -334,8 +338,15 @@ class OutputConfig:
     name_style: str | None = None
     vr_fov: float | None = None
     vr_distance: float | None = None
+    image_format: str | None = None
+    image_quality: int = 95
 
     def __post_init__(self) -> None:
+        if self.image_format is not None and self.image_format not in IMAGE_FORMATS:
+            raise ConfigError(f"output.image_format must be one of {', '.join(IMAGE_FORMATS)}, got "
+                              f"{self.image_format!r}")
+        if not (isinstance(self.image_quality, int) and 1 <= self.image_quality <= 100):
+            raise ConfigError(f"output.image_quality must be an integer in [1, 100], got {self.image_quality!r}")
         if self.name_style is not None and self.name_style not in NAME_STYLES:
             raise ConfigError(f"output.name_style must be one of {', '.join(NAME_STYLES)}, got {self.name_style!r}")
         for key, low, high in (("vr_fov", 10.0, 170.0), ("vr_distance", 0.3, 100.0)):
@@ -376,6 +387,154 @@ class InputConfig:
             raise ConfigError(f"input.deinterlace must be 'auto', 'on' or 'off', got {self.deinterlace!r}")
 
 
+SUBTITLE_MODES = ("auto", "3d", "copy", "none")
+
+
+@dataclass(frozen=True)
+class SubtitleConfig:
+    """What becomes of the input's subtitles (see :mod:`mono2stereo_conv.subtitles` and the README).
+
+    Attributes:
+        mode: ``"3d"`` - every text track redrawn in each eye of a packed layout at a depth (Matroska outputs);
+            ``"copy"`` - copied as they are; ``"none"`` - dropped; ``"auto"`` - 3d for sbs/tb layouts into
+            Matroska, else copy.
+        depth: ``"auto"`` (just in front of the content under each event), ``"screen"`` (0) or a fixed
+            disparity in percent of the width (crossed > 0).
+        margin_pct: auto: how far in front of the nearest covered content, % of the width.
+        step_pct: auto: the largest depth change between events less than a second apart, % of the width.
+    """
+
+    mode: str = "auto"
+    depth: str | float = "auto"
+    margin_pct: float = 0.2
+    step_pct: float = 0.25
+
+    def __post_init__(self) -> None:
+        if self.mode not in SUBTITLE_MODES:
+            raise ConfigError(f"subtitles.mode must be one of {', '.join(SUBTITLE_MODES)}, got {self.mode!r}")
+        if self.depth not in ("auto", "screen") and not (_is_number(self.depth) and -5 <= self.depth <= 10):
+            raise ConfigError(f"subtitles.depth must be 'auto', 'screen' or a percentage of the width in [-5, 10], "
+                              f"got {self.depth!r}")
+        for key in ("margin_pct", "step_pct"):
+            if not (_is_number(getattr(self, key)) and 0 <= getattr(self, key) <= 5):
+                raise ConfigError(f"subtitles.{key} must be in [0, 5] percent of the width, got {getattr(self, key)!r}")
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """The floating window: black bands at the frame edges that keep content in front of the screen from being cut
+    by the frame (see :mod:`mono2stereo_conv.stages.window` and docs/floating-window.md).
+
+    Attributes:
+        floating: ``"auto"`` - per shot and edge, as wide as the crossed content touching the edge needs;
+            ``"off"`` - no bands.
+        cap_pct: the widest band, % of the frame width (a notice names the frames that needed more).
+        rate_pct: how fast a band may widen or narrow within a shot, % of the frame width per second.
+    """
+
+    floating: str = "auto"
+    cap_pct: float = 3.0
+    rate_pct: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.floating not in ("auto", "off"):
+            raise ConfigError(f"window.floating must be 'auto' or 'off', got {self.floating!r}")
+        if not (_is_number(self.cap_pct) and 0 < self.cap_pct <= 10):
+            raise ConfigError(f"window.cap_pct must be in (0, 10] percent of the width, got {self.cap_pct!r}")
+        if not (_is_number(self.rate_pct) and 0.1 <= self.rate_pct <= 100):
+            raise ConfigError(f"window.rate_pct must be in [0.1, 100] percent of the width per second, "
+                              f"got {self.rate_pct!r}")
+
+
+@dataclass(frozen=True)
+class ShotOverride:
+    """One per-shot grading entry (``--shots FILE``): which frames, and the settings that replace the film's there.
+
+    Attributes:
+        shot: the shot number (1 = the first, as the depth script numbers them), or None for a time range.
+        start / end: a time range in seconds, [start, end), when ``shot`` is None.
+        convergence: ``"auto"`` or 0..1 (as ``stereo.convergence``); None keeps the film's.
+        strength: a factor on the film's strength (``stereo.baseline`` or ``stereo.divergence``); None = 1.
+        parallax_front / parallax_behind: comfort limits, % of the width; None keeps the film's.
+        floating_window: ``"auto"`` or ``"off"``; None keeps the film's.
+        two_d: both eyes the source picture (title cards, a shot the model gets wrong).
+    """
+
+    shot: int | None = None
+    start: float | None = None
+    end: float | None = None
+    convergence: float | str | None = None
+    strength: float | None = None
+    parallax_front: float | None = None
+    parallax_behind: float | None = None
+    floating_window: str | None = None
+    two_d: bool = False
+
+    def __post_init__(self) -> None:
+        where = f"shot {self.shot}" if self.shot is not None else f"time range {self.start}..{self.end} s"
+        if self.shot is not None:
+            if not (isinstance(self.shot, int) and not isinstance(self.shot, bool) and self.shot >= 1):
+                raise ConfigError(f"shots: the shot number must be an integer >= 1, got {self.shot!r}")
+            if self.start is not None or self.end is not None:
+                raise ConfigError(f"shots: {where} has a time range too; give a shot number or start/end")
+        elif not (_is_number(self.start) and _is_number(self.end) and 0 <= self.start < self.end):
+            raise ConfigError(f"shots: an entry needs a shot number or start < end in seconds, got {where}")
+        if self.strength is not None and not (_is_number(self.strength) and 0 < self.strength <= 10):
+            raise ConfigError(f"shots: {where}: strength must be a factor in (0, 10] (2d = true for none), "
+                              f"got {self.strength!r}")
+        for key in ("parallax_front", "parallax_behind"):
+            value = getattr(self, key)
+            if value is not None and not (_is_number(value) and 0 <= value <= 10):
+                raise ConfigError(f"shots: {where}: {key} must be in [0, 10] percent of the width, got {value!r}")
+        if self.convergence not in (None, "auto") and not (_is_number(self.convergence) and 0 <= self.convergence <= 1):
+            raise ConfigError(f"shots: {where}: convergence must be 'auto' or in [0, 1], got {self.convergence!r}")
+        if self.floating_window not in (None, "auto", "off"):
+            raise ConfigError(f"shots: {where}: floating_window must be 'auto' or 'off', got {self.floating_window!r}")
+        if not isinstance(self.two_d, bool):
+            raise ConfigError(f"shots: {where}: 2d must be true or false, got {self.two_d!r}")
+
+    def stereo(self, film: StereoConfig, metric: bool) -> StereoConfig:
+        """The film's stereo settings with this entry's replacements, for a metric or relative depth source."""
+        changes: dict[str, Any] = {}
+        if self.convergence is not None:
+            changes["convergence"] = self.convergence
+            if self.convergence != "auto":
+                changes["zero_parallax_percentile"] = None
+        for key, name in (("parallax_front", "parallax_front_pct"), ("parallax_behind", "parallax_behind_pct")):
+            if getattr(self, key) is not None:
+                changes[name] = getattr(self, key)
+        if self.strength is not None:
+            if film.mode_for(metric) == "prior":
+                changes["baseline"] = film.effective_baseline * self.strength
+            else:
+                changes["divergence"] = film.effective_divergence * self.strength
+        try:
+            return dataclasses.replace(film, **changes)
+        except ConfigError as exc:
+            where = f"shot {self.shot}" if self.shot is not None else f"{self.start}..{self.end} s"
+            raise ConfigError(f"shots: {where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class GradingConfig:
+    """Per-shot overrides (``--shots FILE``, :mod:`mono2stereo_conv.grading`); entries later in the file win."""
+
+    overrides: tuple[ShotOverride, ...] = ()
+
+    def __post_init__(self) -> None:
+        items = []
+        for item in self.overrides:
+            if isinstance(item, Mapping):
+                try:
+                    item = ShotOverride(**item)
+                except TypeError as exc:
+                    raise ConfigError(f"shots: {exc}") from None
+            if not isinstance(item, ShotOverride):
+                raise ConfigError(f"shots: an entry must be a table of settings, got {item!r}")
+            items.append(item)
+        object.__setattr__(self, "overrides", tuple(items))
+
+
 @dataclass(frozen=True)
 class ConvertConfig:
     """Everything a conversion needs, besides the input and output paths."""
@@ -387,6 +546,9 @@ class ConvertConfig:
     fill: FillConfig = field(default_factory=FillConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
+    subtitles: SubtitleConfig = field(default_factory=SubtitleConfig)
+    window: WindowConfig = field(default_factory=WindowConfig)
+    grading: GradingConfig = field(default_factory=GradingConfig)
     device: str = "auto"
 
     def __post_init__(self) -> None:
@@ -411,39 +573,35 @@ class ConvertConfig:
         return merge(cls(), data)
 
 
-_SECTIONS = {f.name: f for f in dataclasses.fields(ConvertConfig)}
-
-
-def merge(base: ConvertConfig, overrides: dict[str, Any], *, origin: str = "overrides") -> ConvertConfig:
-    """Return ``base`` with ``overrides`` ({section: {key: value}} or top-level keys) applied.
+def merge(base, overrides: dict[str, Any], *, origin: str = "overrides", _prefix: str = ""):
+    """Return ``base`` (a dataclass: a :class:`ConvertConfig`, or a pipeline spec's model config) with the values of
+    ``overrides`` replaced: a nested table updates the nested dataclass, a list becomes a tuple. The one override
+    function of presets, API/CLI overrides and pipeline specs.
 
     Raises:
-        ConfigError: on an unknown section or key, naming it and where it came from.
+        ConfigError: on an unknown key or a non-table for a section, naming it and where it came from.
     """
     if not isinstance(overrides, dict):
         raise ConfigError(f"{origin}: expected a table of settings, got {type(overrides).__name__}")
+    known = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ConfigError(f"{origin}: unknown key(s) {', '.join(_prefix + k for k in unknown)} "
+                          f"(known: {', '.join(sorted(known))})")
     changes: dict[str, Any] = {}
     for name, value in overrides.items():
-        if name not in _SECTIONS:
-            raise ConfigError(f"{origin}: unknown setting {name!r} (known: {', '.join(_SECTIONS)})")
         current = getattr(base, name)
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
-                raise ConfigError(f"{origin}: [{name}] must be a table, got {value!r}")
-            known = {f.name for f in dataclasses.fields(current)}
-            unknown = sorted(set(value) - known)
-            if unknown:
-                raise ConfigError(
-                    f"{origin}: unknown key(s) {', '.join(f'{name}.{k}' for k in unknown)} "
-                    f"(known: {', '.join(sorted(known))})"
-                )
-            try:
-                changes[name] = dataclasses.replace(current, **value)
-            except TypeError as exc:  # wrong type of value caught by a dataclass check
-                raise ConfigError(f"{origin}: {exc}") from None
-        else:
-            changes[name] = value
-    return dataclasses.replace(base, **changes)
+                raise ConfigError(f"{origin}: [{_prefix}{name}] must be a table, got {value!r}")
+            value = merge(current, value, origin=origin, _prefix=f"{_prefix}{name}.")
+        elif isinstance(value, list):
+            value = tuple(value)
+        changes[name] = value
+    try:
+        return dataclasses.replace(base, **changes)
+    except TypeError as exc:  # wrong type of value caught by a dataclass check
+        raise ConfigError(f"{origin}: {exc}") from None
 
 
 # --- presets ---------------------------------------------------------------------------------------------
@@ -466,25 +624,33 @@ def list_presets() -> list[str]:
     return sorted(p.name[:-5] for p in data_dir("presets").iterdir() if p.name.endswith(".toml"))
 
 
-def load_preset(name_or_path: str) -> dict[str, Any]:
-    """Read a preset by name (shipped) or by path to a .toml file; returns its raw table."""
-    candidate = Path(name_or_path)
-    if name_or_path.endswith(".toml") and candidate.is_file():
-        text = candidate.read_text(encoding="utf-8")
-        origin = str(candidate)
+def read_toml(kind: str, name_or_path: str | Path) -> tuple[dict[str, Any], str, str | None]:
+    """The one reader of presets and pipeline specs: a shipped file of ``kind`` (``"presets"``, ``"pipelines"``)
+    by name, or a ``.toml`` file by path. Returns the table, its origin for messages (``preset 'name'`` or the
+    path) and the name it was asked by (None for a path).
+
+    Raises:
+        ConfigError: an unknown name (listing the shipped ones) or invalid TOML.
+    """
+    candidate, what = Path(name_or_path), kind[:-1]
+    if str(name_or_path).endswith(".toml") and candidate.is_file():
+        text, origin, expected = candidate.read_text(encoding="utf-8"), str(candidate), None
     else:
-        res = data_dir("presets").joinpath(f"{name_or_path}.toml")
+        res = data_dir(kind).joinpath(f"{name_or_path}.toml")
         if not res.is_file():
-            raise ConfigError(
-                f"unknown preset {name_or_path!r}; shipped presets: {', '.join(list_presets())} "
-                "(or give the path of a .toml file)"
-            )
-        text = res.read_text(encoding="utf-8")
-        origin = f"preset {name_or_path!r}"
+            shipped = sorted(p.name[:-5] for p in data_dir(kind).iterdir() if p.name.endswith(".toml"))
+            raise ConfigError(f"unknown {what} {str(name_or_path)!r}; shipped {kind}: {', '.join(shipped)} "
+                              "(or give the path of a .toml file)")
+        text, origin, expected = res.read_text(encoding="utf-8"), f"{what} {str(name_or_path)!r}", str(name_or_path)
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), origin, expected
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+
+
+def load_preset(name_or_path: str) -> dict[str, Any]:
+    """Read a preset by name (shipped) or by path to a .toml file; returns its raw table."""
+    data, _, _ = read_toml("presets", name_or_path)
     data.pop("description", None)
     return data
 

@@ -3,7 +3,7 @@
 No file I/O happens here. The caller owns the device (``ConvertConfig.device``) and progress reporting.
 The path of one frame is :meth:`StereoConverter.process`, read top-down; the stages are in
 :mod:`mono2stereo_conv.stages`, their device twins in :mod:`mono2stereo_conv.torchpath` (chosen by
-``ConvertConfig.synthesis.backend``: see :attr:`StereoConverter.uses_torch_path`).
+chosen once as :attr:`StereoConverter.backend`, :mod:`mono2stereo_conv.backend`).
 """
 
 from __future__ import annotations
@@ -15,21 +15,16 @@ from typing import Any
 
 import numpy as np
 
+from .backend import Backend, choose_backend
 from .config import ConvertConfig, build_config
 from .depth.base import DepthSource
 from .io.reader import Frame, SourceInfo
 from .io.segments import EncodeSettings
 from .layouts import Layout
 from .layouts import get as get_layout
-from .stages import (
-    DepthStage,
-    DepthStatistics,
-    DisparityMapping,
-    DisparityRecord,
-    ShotDetector,
-    StereoFrame,
-    ViewSynthesis,
-)
+from .grading import Grading
+from .stages import DepthRecord, DepthStatistics, DisparityRecord, ShotDetector, StereoFrame
+from .stages.window import FloatingWindow, WindowMask
 
 __all__ = ["ResumePlan", "StereoConverter", "StereoFrame", "as_rgb_uint8"]
 
@@ -85,36 +80,33 @@ class StereoConverter:
         self._filler = filler
         self._info: SourceInfo | None = None
         self._loaded = False
+        self._backend: Backend | None = None
+        self._window: FloatingWindow | None = None  # the floating-window stage of the running video
 
     # -- set-up -----------------------------------------------------------------------------------------
     @property
-    def device(self) -> str:
-        from .devices import resolve_device
+    def backend(self) -> Backend:
+        """The numpy or torch backend of this converter, chosen once from the config (:func:`choose_backend`)."""
+        if self._backend is None:
+            self._backend = choose_backend(self.config)
+        return self._backend
 
-        return str(resolve_device(self.config.device))
+    @property
+    def device(self) -> str:
+        return str(self.backend.device)
 
     @property
     def depth_source(self) -> DepthSource:
         if self._depth is None:
             from .depth import create_depth_source
 
-            self._depth = create_depth_source(self.config.depth, device=self.device)
-            if self.uses_torch_path and hasattr(self._depth, "keep_on_device"):
-                self._depth.keep_on_device = True  # the torch path reads the maps where the model left them
+            self._depth = self.backend.prepare_source(create_depth_source(self.config.depth, device=self.device))
         return self._depth
 
     @property
     def uses_torch_path(self) -> bool:
-        """Whether the frames go through the torch path: ``synthesis.backend`` torch, or auto on a CUDA device (not
-        with the temporal fill, which runs on the numpy path)."""
-        backend = self.config.synthesis.backend
-        if backend == "auto":
-            if self.config.fill.method == "temporal":
-                return False
-            from .devices import resolve_device
-
-            return resolve_device(self.config.device).type == "cuda"
-        return backend == "torch"
+        """Whether the frames go through the torch path (``backend.on_device``)."""
+        return self.backend.on_device
 
     def load(self) -> None:
         """Resolve and load every model now (so that missing weights fail before any output is written)."""
@@ -125,14 +117,20 @@ class StereoConverter:
             self._filler = self._make_filler()
         self._loaded = True
 
+    def sharing_filler(self, config: ConvertConfig) -> StereoConverter:
+        """A converter of ``config`` (the same settings with another depth file) that reuses this converter's
+        loaded hole filler (a diffusion model loads once for a batch with a depth file per input)."""
+        self.load()
+        return StereoConverter(config, filler=self._filler)
+
     def _make_filler(self):
         fill = self.config.fill
         if fill.method in ("fast", "temporal"):
             return fill.method  # the temporal fill is a synthesis stage of its own (stages.temporal)
-        from .devices import low_precision_dtype, resolve_device
+        from .devices import low_precision_dtype
         from .inpaint import Mono2StereoInpainter
 
-        device = resolve_device(self.config.device)
+        device = self.backend.device
         return Mono2StereoInpainter.from_pretrained(weights_dir=self.config.depth.weights_dir, fill=fill,
                                                     device=str(device), dtype=low_precision_dtype(device),
                                                     revisions=dict(self.config.depth.revisions))
@@ -168,30 +166,58 @@ class StereoConverter:
         return ResumePlan(int(lookback["index"]), lookback["pts"], lookback["state"], index)
 
     def analyse(self, frames: Iterable[Frame], state: dict | None = None, *,
-                from_index: int = 0) -> Iterator[DisparityRecord]:
-        """The stateful half of :meth:`process`: depth -> shots -> statistics -> mapping (the comfort model's
-        rate limits carry state from frame to frame, so a unit's warm-up frames go through it too).
+                from_index: int = 0, first_shot: int = 0) -> Iterator[DisparityRecord]:
+        """The stateful half of :meth:`process`: depth -> shots -> statistics -> mapping -> floating window (the
+        comfort model's and the window's rate limits carry state from frame to frame, so a unit's warm-up frames
+        go through them too).
 
         Frames with a display index below ``from_index`` go through the depth source only (their records are
         dropped before the shot detector), so that a run starting mid-video can feed the source the same
-        batches as a run from the start.
+        batches as a run from the start. ``first_shot``: the film's number of the shot the frames start in
+        (a cluster unit), so that ``--shots`` entries by shot number find their shots.
         """
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
-        cfg, state, size = self.config, state or {}, (self._info.height, self._info.width)
-        depth, mapping, _ = self._backend_stages()
-        records = depth(self.depth_source)(frames)
+        state, size = state or {}, (self._info.height, self._info.width)
+        records = self.backend.depth_stage(self.depth_source)(frames)
         if from_index:
             records = (r for r in records if r.frame.index >= from_index)
-        records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"))(records)
+        return self._comfort(records, state, size, first_shot)
+
+    def _comfort(self, records: Iterable[DepthRecord], state: dict, size: tuple[int, int],
+                 first_shot: int = 0, *, window: bool = True) -> Iterator[DisparityRecord]:
+        """Shots -> statistics -> mapping -> floating window (unless ``window`` is False) of depth records, from
+        ``state`` (a resume state, or {} afresh); ``first_shot`` as in :meth:`analyse`."""
+        cfg = self.config
+        records = ShotDetector(cfg.temporal.cut_threshold, state.get("shots"), first_shot)(records)
         records = DepthStatistics(cfg.temporal, state.get("statistics"),
                                   zero_percentile=cfg.stereo.zero_percentile)(records)
-        return mapping(cfg.stereo, size, state.get("mapping"))(records)
+        mapper = self.backend.mapping_stage(cfg.stereo, size, state.get("mapping"))
+        mapper.grading, mapper.fps = Grading(cfg.grading), self._info.fps
+        records = mapper(records)
+        if not window:
+            return records
+        self._window = FloatingWindow(cfg.window, cfg.stereo, self._info.fps, state.get("window"), cfg.grading)
+        return self._window(records)
+
+    def process_stills(self, frames: Iterable[Frame]) -> Iterator[StereoFrame]:
+        """Each frame is a picture of its own (photos): :meth:`process` with nothing carried between frames.
+
+        Call :meth:`start` first. The depth source sees consecutive frames of one size in batches (one model call
+        each, so sort the frames by size); shots, statistics, mapping and synthesis start afresh for every frame,
+        which may have any size. Outputs come in input order, one per frame. A photo has no floating window (its
+        bands follow content over time; a still's frame edges are the photographer's).
+        """
+        if self._info is None:
+            raise RuntimeError("call start(info) before process_stills()")
+        for record in self.backend.depth_stage(self.depth_source)(frames):
+            yield from self.render(self._comfort(iter([record]), {}, record.frame.rgb.shape[:2], window=False))
 
     def render(self, records: Iterable[DisparityRecord], *, state: dict | None = None,
                emit_from: int = 0) -> Iterator[StereoFrame]:
         """The per-frame half of :meth:`process`: synthesis (stateless but for the filler; the temporal fill also
-        takes the analysis ``state`` before the first record and emits from display index ``emit_from``)."""
+        takes the analysis ``state`` before the first record and emits from display index ``emit_from``) and the
+        floating window's bands (widths from the records' state)."""
         if self._info is None:
             raise RuntimeError("call start(info) before process()")
         if self.config.fill.method == "temporal" and not isinstance(self._filler, str | type(None)):
@@ -199,22 +225,22 @@ class StereoConverter:
         if self._filler == "temporal":
             from .stages.temporal import TemporalViewSynthesis
 
-            return TemporalViewSynthesis(self.config.stereo, self.config.fill, state, emit_from)(records)
-        _, _, synthesis = self._backend_stages()
-        return synthesis(self.config.stereo, self._filler)(records)
+            views = TemporalViewSynthesis(self.config.stereo, self.config.fill, state, emit_from)(records)
+        else:
+            views = self.backend.synthesis_stage(self.config.stereo, self._filler)(records)
+        return WindowMask()(views)
 
-    def _backend_stages(self):
-        """The depth, mapping and synthesis stage factories of the configured backend (numpy, or the torch
-        twins in :mod:`mono2stereo_conv.torchpath`, whose records hold device tensors)."""
-        if not self.uses_torch_path:
-            return DepthStage, DisparityMapping, ViewSynthesis
-        from .devices import resolve_device
-        from .torchpath.stages import DeviceDepthStage, TorchDisparityMapping, TorchViewSynthesis
+    def notices(self) -> list[str]:
+        """What the user should know about the last video's stages (the floating window's cap)."""
+        return self._window.notices() if self._window is not None else []
 
-        device, batch = resolve_device(self.config.device), self.config.depth.batch_size
-        return (lambda source: DeviceDepthStage(source, device),
-                lambda stereo, size, state: TorchDisparityMapping(stereo, size, device, state),
-                lambda stereo, filler: TorchViewSynthesis(stereo, filler, batch_size=batch))
+    def eight_bit_reason(self) -> str | None:
+        """Why this converter takes 8-bit frames only (None: the numpy path with the fast fill keeps uint16)."""
+        if self.backend.eight_bit_only:
+            return self.backend.eight_bit_only
+        if self.config.fill.method != "fast":
+            return f"the {self.config.fill.method} filler"
+        return None
 
     def convert(self, frames: Iterable[Any]) -> Iterator[StereoFrame]:
         """Python API: iterate (H, W, 3) RGB frames (numpy or torch; uint8 or float in [0, 1])."""
@@ -233,27 +259,16 @@ class StereoConverter:
                 yield f
 
         for out in self.process(same_size()):
-            yield out.to_numpy() if self.uses_torch_path else out
+            yield self.backend.to_host(out)
 
     def pictures(self, item: Any, layout: Layout, settings: EncodeSettings) -> list:
-        """What the segment encoder takes for one output of :meth:`process`: the layout's RGB picture(s), or on the
-        torch path encoder-ready frames converted on the device (``torchpath.output.device_pictures``)."""
-        anaglyph = self.config.output.anaglyph
-        if self.uses_torch_path:
-            from .torchpath.output import device_pictures
-
-            return device_pictures(item, layout, settings, anaglyph_method=anaglyph)
-        return layout.pack(item.left, item.right, anaglyph_method=anaglyph)
+        """What the segment encoder takes for one output of :meth:`process` (:meth:`Backend.pictures`)."""
+        return self.backend.pictures(item, layout, settings, anaglyph_method=self.config.output.anaglyph)
 
     def encode_settings(self, settings: EncodeSettings) -> tuple[EncodeSettings, str | None]:
         """The planned encoder settings for this converter's path: on the torch path on CUDA, the NVENC twin of a
         software encoder when it opens (else unchanged, with the warning why)."""
-        if not self.uses_torch_path:
-            return settings, None
-        from .devices import resolve_device
-        from .torchpath.output import prefer_nvenc
-
-        return prefer_nvenc(settings, resolve_device(self.config.device))
+        return self.backend.encode_settings(settings)
 
     def pack(self, out: StereoFrame) -> np.ndarray:
         """The packed output picture of ``out`` in the configured layout (two-stream: not packable)."""

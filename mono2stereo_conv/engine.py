@@ -39,6 +39,7 @@ from .io.source_meta import probe
 from .io.spherical import tag_first_segment
 from .manifest import Manifest, work_dir_for
 from .planner import IMAGE_TIME_BASE, OutputPlan, output_paths, plan_output
+from .subtitles.tracks import join_plan, make_probe
 from .util import background
 
 log = logging.getLogger(__name__)
@@ -107,7 +108,7 @@ def validate_paths(src: Path, dst: Path, cfg: ConvertConfig) -> list[Path]:
 
 def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, resume: bool = False,
                  converter: StereoConverter | None = None, progress: bool = True,
-                 keep_work: bool = False) -> FileReport:
+                 keep_work: bool = False, report_script: bool = False) -> FileReport:
     """Convert ``src`` to ``dst``; never raises for per-file problems, returns a :class:`FileReport`.
 
     Args:
@@ -118,6 +119,9 @@ def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, res
         converter: a loaded converter to reuse across files (a batch loads the models once).
         progress: show a tqdm bar with fps and ETA.
         keep_work: keep the work folder after success (debugging).
+        report_script: also write the film's depth script (:mod:`.script`) into ``<dst stem>.script/``, from the
+            frames as converted (a resumed run analyses the input again for it: the frames before the resume
+            point are not in this run).
     """
     src, dst = Path(src), Path(dst)
     t0 = time.perf_counter()
@@ -126,7 +130,10 @@ def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, res
     try:
         report.outputs = [str(o) for o in validate_paths(src, dst, config)]
         conversion = _Conversion(src, dst, config, converter or StereoConverter(config), progress)
+        conversion.rows = [] if report_script else None
         conversion.run(resume, keep_work, report)
+        if report_script:
+            _write_report(src, dst, config, conversion, report)
     except (M2SError, av.error.FFmpegError, OSError, RuntimeError, ValueError) as exc:
         # a failure of this file must not stop a batch: report it in words a user can act on
         log.debug("conversion of %s failed", src, exc_info=True)
@@ -141,6 +148,21 @@ def convert_file(src: str | Path, dst: str | Path, config: ConvertConfig, *, res
     finally:
         report.seconds = time.perf_counter() - t0
     return report
+
+
+def _write_report(src: Path, dst: Path, cfg: ConvertConfig, conversion: _Conversion, report: FileReport) -> None:
+    from .script import analyze_file, report_folder, script_title, write_script
+
+    folder = report_folder(dst)
+    try:
+        if report.resumed_from or not conversion.rows:
+            analyze_file(src, folder, cfg, progress=conversion.progress, converter=conversion.converter)
+        else:
+            write_script(conversion.rows, cfg, folder, script_title(src, cfg))
+    except (M2SError, OSError, ValueError) as exc:  # the film is converted; only its report is missing
+        report.warnings.append(f"depth script not written: {describe_failure(exc)}")
+        return
+    report.warnings.append(f"depth script written to {folder}")
 
 
 def _resume_hint(dst: Path) -> str:
@@ -225,11 +247,8 @@ def high_bit_depth(reader, plan: OutputPlan, converter: StereoConverter) -> tupl
     deep_output = any(bits in plan.encode.pix_fmt for bits in ("10", "12", "16"))
     if not deep_output or not isinstance(reader, VideoReader) or reader.info.bit_depth <= 8:
         return False, None
-    if converter.uses_torch_path:
-        why = "the torch synthesis path (synthesis.backend torch, or auto on CUDA)"
-    elif converter.config.fill.method != "fast":
-        why = f"the {converter.config.fill.method} filler"
-    else:
+    why = converter.eight_bit_reason()
+    if why is None:
         return True, None
     return False, (f"{why} works on 8-bit frames: the {plan.encode.pix_fmt} output holds 8-bit pictures "
                    "(use --backend numpy and the fast fill to keep the source's bit depth)")
@@ -240,8 +259,9 @@ def write_output(segments: list[Path], source: str | None, plan: OutputPlan, cfg
     """Join the finished segments (and the source's other streams) into the final file(s); returns warnings."""
     if cfg.output.stereo_metadata:
         tag_first_segment(segments, plan.layout)  # vr180: the spherical projection
+    subtitles = join_plan(source, segments, cfg, plan.container, (plan.encode.width, plan.encode.height))
     return join_segments(segments, source, plan.outputs, stereo_metadata=cfg.output.stereo_metadata,
-                         rate=plan.encode.rate, sar=plan.encode.sar, partial=partial)
+                         rate=plan.encode.rate, sar=plan.encode.sar, partial=partial, subtitles=subtitles)
 
 
 class _Conversion:
@@ -250,6 +270,7 @@ class _Conversion:
     def __init__(self, src: Path, dst: Path, cfg: ConvertConfig, converter: StereoConverter, progress: bool):
         self.src, self.dst, self.cfg, self.converter, self.progress = src, dst, cfg, converter, progress
         self.made_work = False  # whether this run opened (and so may remove) the work folder
+        self.rows: list | None = None  # the depth script's rows of the converted frames, when asked for
         self.deep = False  # frames decoded as uint16 (see high_bit_depth)
 
     def run(self, resume: bool, keep_work: bool, report: FileReport) -> None:
@@ -261,9 +282,9 @@ class _Conversion:
             if self.cfg.depth.source == "file":
                 validate_depth_input(self.cfg.depth.path, reader.info, plan.outputs)
             self.converter.load()  # missing weights fail here, before anything is written
-            manifest = Manifest.open(self.src, self.dst, self.cfg, resume=resume)
+            manifest = Manifest.open(self.src, self.dst, self.cfg, resume=resume, regrade=True)
             self.made_work = True
-            report.resumed_from = manifest.next_index
+            report.resumed_from = manifest.gaps()[0][0] if manifest.segments else 0
             total = self._encode(reader, plan, manifest)
         finally:
             reader.close()
@@ -272,7 +293,8 @@ class _Conversion:
             raise InputError(f"{self.src}: no frame could be decoded"
                              + (f" ({reader.decode_errors[0]})" if reader.decode_errors else ""))
         report.status, warnings, report.message = completeness(reader, total)
-        report.warnings = list(reader.info.warnings) + list(plan.warnings) + warnings
+        report.warnings = (list(reader.info.warnings) + list(plan.warnings) + warnings + self.converter.notices()
+                           + ([manifest.notice] if manifest.notice else []))
         source = str(self.src) if isinstance(reader, VideoReader) else None
         report.warnings += write_output(manifest.segment_paths(), source, plan, self.cfg,
                                         partial=report.status == "partial")
@@ -288,33 +310,66 @@ class _Conversion:
             yield from reader.frames(start_pts=start_pts, start_index=start, high_bit_depth=self.deep)
 
     def _encode(self, reader, plan: OutputPlan, manifest: Manifest) -> int:
-        """Decode, convert, pack and encode every frame not yet in a finished segment; returns the frame total."""
-        conv, out = self.converter, self.cfg.output
-        resume = conv.resume_plan(manifest.resume_state, manifest.next_index, manifest.resume_pts)
-        frames = self._frames(reader, resume.index, resume.pts)
-        head = next(frames, None)  # its time lets a depth file seek to the resume point
+        """Decode, convert, pack and encode every frame not yet in a finished segment (the frame ranges of
+        :meth:`Manifest.gaps`: the end of an interrupted run, and the shots a changed grading touches); returns
+        the frame total."""
+        gaps = manifest.gaps()
+        done = sum(s.count for s in manifest.segments)
+        bar = self._progress_bar(reader.info.frame_count, done)
+        try:
+            total = 0
+            for first, first_pts, state, end in gaps:
+                total = self._encode_range(reader, plan, manifest, (first, first_pts, state, end), bar)
+        finally:
+            bar.close()
+        return total
+
+    def _encode_range(self, reader, plan: OutputPlan, manifest: Manifest, gap, bar) -> int:
+        """Convert the frames [first, end) of one gap, starting from the state after the frame before it."""
+        from .grading import frame_time, shot_spans
+
+        first, first_pts, state, end = gap
+        conv, out, fps = self.converter, self.cfg.output, reader.info.fps
+        resume = conv.resume_plan(state, first, first_pts)  # the temporal fill decodes from its look-back
+        decoded = self._frames(reader, resume.index, resume.pts)
+        head = next(decoded, None)  # its time lets a depth file seek to the resume point
         conv.start(reader.info, resume_index=resume.index, resume_time=head.exact_time if head else None)
-        frames = itertools.chain([head], frames) if head is not None else frames
-        writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, len(manifest.segments),
-                               manifest.add)
+        frames = itertools.chain([head], decoded) if head is not None else decoded
+        written: list[tuple[int, int, float]] = []  # (index, shot, time) of the frames in the open segment
+
+        def finished(segment) -> None:
+            last = segment.first_index + segment.count
+            manifest.add(segment, shot_spans([f for f in written if segment.first_index <= f[0] < last]))
+            written[:] = [f for f in written if f[0] >= last]
+
+        writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, manifest.next_number, finished)
+        probe = make_probe(str(self.src) if isinstance(reader, VideoReader) else None, self.cfg, plan.container)
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
             for item in conv.process(frames, resume.state, emit_from=resume.emit_from):
-                yield item, conv.pictures(item, plan.layout, plan.encode)
+                if end is not None and item.index >= end:
+                    return
+                if self.rows is not None:
+                    from .script import frame_row
 
-        total, state = manifest.next_index, None
-        bar = self._progress_bar(reader.info.frame_count, total)
+                    self.rows.append(frame_row(item, fps))
+                yield item, conv.pictures(item, plan.layout, plan.encode), probe.record(item) if probe else None
+
+        total, last_state = first, None
+        items = background(produce(), depth=PREFETCH_FRAMES)
         try:
-            for item, images in background(produce(), depth=PREFETCH_FRAMES):
-                writer.write(images, item.index, item.frame.pts, item.state)
-                total, state = total + 1, item.state
+            for item, images, record in items:
+                written.append((item.index, int(item.state["shots"]["shot"]), frame_time(item.frame, fps)))
+                writer.write(images, item.index, item.frame.pts, item.state, record)
+                total, last_state = total + 1, item.state
                 bar.update(1)
-            writer.close(state)
+            writer.close(last_state)
         except BaseException:
             writer.abort()
             raise
         finally:
-            bar.close()
+            items.close()  # joins the worker thread, then the decode of this range ends (the next range seeks anew)
+            decoded.close()
         return total
 
     def _progress_bar(self, total: int | None, initial: int):

@@ -157,6 +157,16 @@ def test_structure(tmp_path, layout):
     invoke(["structure", root, "--tokens", tokens, "--channels-first", "--json", out / "s.json",
             "--plot", out / "s.png", "--figures", out / "fig"])
     payload = only_method(out / "s.json")
+    # each row is the PCA-SSIM of that sample's own tokens, read channels-first (a wrong file, order or axis would
+    # give another figure), and the summary is their mean
+    from mono2stereo_conv.eval import structural
+
+    rows = {row["name"]: row["pca_ssim"] for row in payload["samples"]}
+    for sample in dataset:
+        tokens_hwc = np.moveaxis(np.load(tokens / f"{sample.name}.npy"), 0, -1)
+        assert rows[sample.name] == pytest.approx(structural.pca_ssim(sample.left, tokens_hwc).ssim, abs=1e-12)
+    assert len(set(rows.values())) == len(rows) > 1
+    assert payload["summary"]["pca_ssim"] == pytest.approx(np.mean(list(rows.values())), abs=1e-12)
     assert -1.0 <= payload["summary"]["pca_ssim"] <= 1.0
     if layout == "middlebury2014":
         assert 0.0 <= payload["summary"]["boundary_f"] <= 1.0
@@ -214,9 +224,6 @@ def test_fov_needs_a_calibrated_dataset(tmp_path):
 
 
 def test_conversion_warp_gt_baseline(tmp_path):
-    synthesis = pytest.importorskip("mono2stereo_conv.synthesis")
-    if not hasattr(synthesis, "synthesize_view"):
-        pytest.skip("mono2stereo_conv.synthesis.synthesize_view has not landed")
     root = WRITERS["middlebury2014"](tmp_path / "mb")
     invoke(["conversion", root, "--method", "warp-gt", "--json", tmp_path / "w.json"])
     invoke(["conversion", root, "--method", "copy-left", "--json", tmp_path / "c.json"])

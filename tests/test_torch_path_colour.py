@@ -82,6 +82,7 @@ def test_yuv_frames_encode_as_given(tmp_path):
         yuv420p_frame(planes, "bt2020")
 
 
+@pytest.mark.cuda  # runs everywhere; on a GPU machine its NVENC branch is the one taken
 def test_encoder_opens_and_nvenc_preference():
     assert encoder_opens("libx264", 64, 48) is None
     settings = EncodeSettings(codec="libx264", crf=18, preset="fast", pix_fmt="yuv420p", width=256, height=128,
@@ -99,17 +100,17 @@ def test_encoder_opens_and_nvenc_preference():
     assert prefer_nvenc(svt, torch.device("cuda")) == (svt, None)  # no NVENC twin
 
 
-def _convert(tmp_path, backend, layout="sbs-full"):
+def _convert(tmp_path, backend, layout="sbs-full", device="cpu"):
     src = tmp_path / "in.mp4"
     depth = tmp_path / "depth.mkv"
     if not src.exists():
         make_video(src, n_frames=8, width=64, height=48)
         make_depth_video(depth, depth_ramp(64, 48, 8))
     cfg = build_config(overrides={
-        "depth": {"source": "file", "path": str(depth)}, "temporal": {"window": 3}, "device": "cpu",
+        "depth": {"source": "file", "path": str(depth)}, "temporal": {"window": 3}, "device": device,
         "synthesis": {"backend": backend},
         "output": {"codec": "libx264", "preset": "ultrafast", "crf": 0, "segment_frames": 3, "layout": layout}})
-    dst = tmp_path / f"out_{backend}_{layout}.mkv"
+    dst = tmp_path / f"out_{device}_{backend}_{layout}.mkv"
     report = convert_file(src, dst, cfg, progress=False)
     assert report.status == "ok", report.message
     with av.open(str(dst)) as c:

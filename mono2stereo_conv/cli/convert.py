@@ -7,7 +7,6 @@ becomes click's ``default_map``, so ``m2s convert --preset NAME --help`` shows w
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 import click
 from click.core import ParameterSource
@@ -18,19 +17,17 @@ from ..config import (
     CODECS,
     DEPTH_SOURCES,
     FILL_METHODS,
+    IMAGE_FORMATS,
     LAYOUTS,
+    SUBTITLE_MODES,
     ConvertConfig,
     build_config,
     load_preset,
 )
 from ..encoders import X264_PRESETS
 from ..errors import M2SError
-from ..naming import BATCH_STYLE, styled_path
 from ..naming import STYLES as NAME_STYLES
-from .common import USAGE_EXIT
-
-VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi", ".webm", ".m4v", ".ts", ".m2ts", ".mts", ".mpg", ".mpeg", ".wmv",
-                    ".flv", ".3gp", ".ogv", ".vob")
+from .common import print_report, run_jobs
 
 # CLI parameter -> (config section, key); None section = a top-level key
 CONFIG_KEYS = {
@@ -45,6 +42,10 @@ CONFIG_KEYS = {
     "name_style": ("output", "name_style"), "vr_fov": ("output", "vr_fov"), "vr_distance": ("output", "vr_distance"),
     "deinterlace": ("input", "deinterlace"), "inpaint": ("fill", "method"), "inpaint_steps": ("fill", "steps"),
     "device": (None, "device"), "backend": ("synthesis", "backend"),
+    "image_format": ("output", "image_format"), "image_quality": ("output", "image_quality"),
+    # subtitles (mono2stereo_conv.subtitles)
+    "subtitles": ("subtitles", "mode"), "subtitle_depth": ("subtitles", "depth"),
+    "floating_window": ("window", "floating"),
 }
 
 
@@ -54,7 +55,7 @@ def _default(param: str):
     return getattr(holder, key)
 
 
-def _apply_preset(ctx: click.Context, _param, value: str | None) -> str | None:
+def apply_preset(ctx: click.Context, _param, value: str | None) -> str | None:
     """Eager: the preset's values become the defaults of the options that set them."""
     if value:
         try:
@@ -88,6 +89,21 @@ class _Convergence(click.ParamType):
 
 
 CONVERGENCE = _Convergence()
+
+
+class _SubtitleDepth(click.ParamType):
+    name = "auto|screen|PCT"
+
+    def convert(self, value, param, ctx):
+        if value in ("auto", "screen") or isinstance(value, float):
+            return value
+        try:
+            return float(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither 'auto', 'screen' nor a percentage of the width", param, ctx)
+
+
+SUBTITLE_DEPTH = _SubtitleDepth()
 
 
 def conversion_options(func):
@@ -147,51 +163,92 @@ _OPTIONS = [
         help="Deinterlace the input: auto (when its frames are flagged interlaced), on, off."),
     _opt("--backend", param="backend", type=click.Choice(BACKENDS),
         help="Warp, fill, packing and colour conversion: numpy (CPU), torch (on --device), auto (torch on CUDA)."),
+    # subtitles
+    _opt("--subtitles", param="subtitles", type=click.Choice(SUBTITLE_MODES),
+        help="3d: each text subtitle drawn in both eyes at a depth (sbs/tb into .mkv); copy: as they are; none: "
+             "dropped; auto: 3d where it applies, else copy."),
+    _opt("--subtitle-depth", param="subtitle_depth", type=SUBTITLE_DEPTH,
+        help="3d subtitles: auto (just in front of what each covers), screen, or a disparity in % of the width."),
+    _opt("--floating-window", param="floating_window", type=click.Choice(["auto", "off"]),
+        help="Black bands at the left/right edge (one eye each) where content in front of the screen touches the "
+             "frame edge, so that the frame stands in front of it."),
+    click.option("--shots", "shots", type=click.Path(), default=None,
+                 help="Per-shot grading (.toml or .csv; `m2s analyze` writes a template): convergence, strength, "
+                      "parallax limits, floating window or 2d per shot number or time range."),
 ]
 
 
 @click.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "output", required=True, type=click.Path(),
-              help="Output file (.mkv/.mp4/.mov/.webm); a folder when there are several inputs or a folder input.")
-@click.option("--preset", is_eager=True, callback=_apply_preset,
+              help="Output file (.mkv/.mp4/.mov/.webm; for a photo .png/.jpg/.webp/.tif/.mpo); a folder when there "
+                   "are several inputs or a folder input.")
+@click.option("--preset", is_eager=True, callback=apply_preset,
               help="Preset name (see `m2s presets`) or path to a .toml file.")
 @conversion_options
+@_opt("--image-format", param="image_format", type=click.Choice(IMAGE_FORMATS),
+      help="Photos into a folder: the output format (mpo = the two eyes as a 3D camera's MP file) [default: the "
+           "input's format; png for 16-bit photos]. A single -o name's extension decides.")
+@_opt("--image-quality", param="image_quality", type=click.IntRange(1, 100), help="JPEG / WebP / MPO quality.")
 @click.option("--recursive", "-r", is_flag=True, help="Scan input folders recursively (the tree is mirrored in OUT).")
 @click.option("--skip-existing", is_flag=True, help="Skip inputs whose output already exists.")
 @click.option("--resume", is_flag=True, help="Continue interrupted conversions where they stopped.")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
+@click.option("--report", is_flag=True,
+              help="Also write each film's depth script (chart, CSV, JSON, summary) into OUTPUT-NAME.script/.")
 @click.option("--cluster", metavar="local[:N]|auto|HOST:PORT|ray://HOST:PORT",
               help="Run on Ray: files and the shot-aligned units of each film spread over workers (needs "
                    "mono2stereo-conv[cluster]; outputs on storage every node sees).")
 @click.option("--unit-frames", type=click.IntRange(1, 10**7), default=1200, show_default=True,
               help="With --cluster: about this many frames per work unit (units start at shot cuts).")
 @click.option("--cpus-per-unit", type=click.FloatRange(min=0, min_open=True), default=1, show_default=True,
-              help="With --cluster: CPUs each unit asks for (synthesis and encoding; on GPU nodes, cores / GPUs).")
+              help="With --cluster: CPUs each worker asks for (synthesis and encoding; a worker per GPU when a "
+                   "model runs: on GPU nodes, cores / GPUs).")
 @click.pass_context
-def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, cluster,
-            unit_frames, cpus_per_unit, **options):
-    """Convert INPUTS (videos, images, folders) to stereo 3D video."""
-    cfg = _config(ctx, preset, options)
-    items, scanned = collect_inputs(inputs, recursive)
-    out = Path(output)
-    many = len(items) > 1 or scanned
-    if many and out.suffix:
-        raise click.UsageError(f"{out}: with several inputs or a folder, -o must be a folder (no extension)")
-    # a batch mirrors the input tree below OUT, one .mkv per input (Matroska holds every audio/subtitle codec),
-    # named so that players detect the layout; a file name the user typed is kept unless a style is asked for
-    o = cfg.output
-    style = o.name_style or (BATCH_STYLE if many else "none")
-    jobs = [(src, styled_path(out / rel.parent / f"{rel.stem if rel.suffix else rel.name}.mkv" if many else out,
-                              o.layout, style, o.anaglyph))
-            for src, rel in items]
+def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing, resume, no_progress, report,
+            cluster, unit_frames, cpus_per_unit, **options):
+    """Convert INPUTS (videos, photos, folders) to stereo 3D video, and photos to stereo photos."""
+    from .. import batch
+
+    cfg = config_from_options(ctx, preset, options)
+    try:
+        plan = batch.plan_batch(inputs, output, cfg, recursive=recursive)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    if plan.skipped:
+        click.echo(f"note: skipped {len(plan.skipped)} file(s) named as this tool's outputs, or MPO (stereo already; "
+                   f"e.g. {plan.skipped[0]}); name a file to convert it", err=True)
+    if not plan.jobs:
+        raise click.UsageError("no input videos or photos left to convert")
+    jobs, configs, refused = per_file_depth(cfg, plan)
     if cluster:
+        photos = [src for src, dst in jobs if batch.is_photo_job(dst)]
+        if photos:
+            raise click.UsageError(f"{photos[0]}: --cluster converts videos; convert photos without --cluster")
+        if report:
+            raise click.UsageError("--report is not available with --cluster; run `m2s analyze` on the input")
         sys.exit(run_cluster(cfg, jobs, cluster, unit_frames=unit_frames, cpus_per_unit=cpus_per_unit,
-                             skip_existing=skip_existing, resume=resume, progress=not no_progress))
-    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress))
+                             skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                             job_configs=configs, refused=refused))
+    sys.exit(run_batch(cfg, jobs, skip_existing=skip_existing, resume=resume, progress=not no_progress,
+                       report=report, job_configs=configs, refused=refused))
 
 
-def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
+def per_file_depth(cfg: ConvertConfig, plan) -> tuple[list, dict | None, list]:
+    """With ``--depth DIR`` (a folder of per-input depth files): (the jobs whose depth was found, each one's
+    settings by job, the failed reports of the others, printed now); else (every job, None, [])."""
+    from ..batch import depth_configs, is_depth_library
+
+    if not is_depth_library(cfg):
+        return plan.jobs, None, []
+    configs, missing = depth_configs(cfg, plan)
+    for report in missing.values():
+        print_report(report)
+    jobs = [job for i, job in enumerate(plan.jobs) if i in configs]
+    return jobs, {plan.jobs[i]: c for i, c in configs.items()}, list(missing.values())
+
+
+def config_from_options(ctx: click.Context, preset: str | None, options: dict) -> ConvertConfig:
     """Explicit flags (command line or environment) override the preset, which overrides the defaults."""
     explicit = {name: value for name, value in options.items()
                 if ctx.get_parameter_source(name) in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)}
@@ -200,6 +257,14 @@ def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertCon
             raise click.BadParameter("--depth implies --depth-source file", param_hint="--depth")
         explicit["depth_source"] = "file"
     overrides: dict = {}
+    shots = explicit.pop("shots", None)
+    if shots:
+        from ..grading import load_shots
+
+        try:
+            overrides["grading"] = {"overrides": load_shots(shots).overrides}
+        except M2SError as exc:
+            raise click.BadParameter(str(exc), param_hint="--shots") from None
     for name, value in explicit.items():
         section, key = CONFIG_KEYS[name]
         if section is None:
@@ -212,117 +277,27 @@ def _config(ctx: click.Context, preset: str | None, options: dict) -> ConvertCon
         raise click.UsageError(str(exc)) from None
 
 
-def collect_inputs(inputs: tuple[str, ...], recursive: bool) -> tuple[list[tuple[Path, Path]], bool]:
-    """(input, path relative to its root) for every input, and whether a folder of videos was scanned.
+def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool,
+              report: bool = False, job_configs: dict | None = None, refused: list | None = None) -> int:
+    """Convert every (input, output) job here (:func:`mono2stereo_conv.batch.run_batch`); returns the exit code.
+    ``report``: also write each film's depth script; ``job_configs``: a job's own settings (its depth file);
+    ``refused``: reports of jobs decided already."""
+    from ..batch import run_batch as run
 
-    A folder is scanned for videos (recursively with ``recursive``); a folder without videos is one input, an
-    image sequence.
-    """
-    items: list[tuple[Path, Path]] = []
-    scanned = False
-    for raw in inputs:
-        p = Path(raw)
-        if not p.is_dir():
-            items.append((p, Path(p.name)))
-            continue
-        pattern = "**/*" if recursive else "*"
-        vids = sorted(f for f in p.glob(pattern) if f.is_file() and f.suffix.lower() in VIDEO_EXTENSIONS
-                      and ".m2s-work" not in str(f))
-        if not vids:
-            items.append((p, Path(p.name)))
-        scanned = scanned or bool(vids)
-        items.extend((f, f.relative_to(p)) for f in vids)
-    return items, scanned
-
-
-def run_batch(cfg: ConvertConfig, jobs, *, skip_existing: bool, resume: bool, progress: bool) -> int:
-    """Convert every (input, output) job with one loaded converter; returns the exit code.
-
-    Inputs and outputs are checked first (a missing input is reported as such even when the weights are
-    missing too), then the models are loaded once, then the files are converted in order.
-    """
-    from tqdm.auto import tqdm
-
-    from ..converter import StereoConverter
-    from ..engine import convert_file
-
-    reports, todo = _precheck(cfg, jobs, skip_existing)
-    if todo:
-        converter = StereoConverter(cfg)
-        try:
-            converter.load()
-        except M2SError as exc:
-            click.echo(f"Error: {exc}", err=True)
-            return USAGE_EXIT
-    batch_bar = tqdm(total=len(todo), unit="file", desc="batch", disable=not progress or len(todo) < 2)
-    try:
-        for src, dst in todo:
-            rep = convert_file(src, dst, cfg, resume=resume, converter=converter, progress=progress)
-            reports.append(rep)
-            _print_report(rep)
-            batch_bar.update(1)
-    except KeyboardInterrupt:
-        batch_bar.close()
-        click.echo("interrupted: run the same command with --resume to continue", err=True)
-        return 130
-    batch_bar.close()
-    return _exit_code(reports)
-
-
-def _precheck(cfg: ConvertConfig, jobs, skip_existing: bool) -> tuple[list, list]:
-    """(reports of the jobs decided without converting: skipped or refused, the jobs left to convert)."""
-    from ..engine import FileReport, validate_paths
-    from ..io.join import read_status
-    from ..planner import output_paths
-
-    reports, todo = [], []
-    for src, dst in jobs:
-        # an output converted from a source that lost frames (PARTIAL) is converted again
-        if skip_existing and all(p.exists() and read_status(p) == "ok" for p in output_paths(dst, cfg)):
-            reports.append(FileReport(input=str(src), outputs=[str(dst)], status="skipped", message="output exists"))
-        else:
-            try:
-                validate_paths(Path(src), Path(dst), cfg)
-                todo.append((src, dst))
-                continue
-            except M2SError as exc:
-                reports.append(FileReport(input=str(src), outputs=[], status="failed", message=str(exc)))
-        _print_report(reports[-1])
-    return reports, todo
+    return run_jobs(lambda: list(refused or []) + run(cfg, jobs, skip_existing=skip_existing, resume=resume,
+                                                      progress=progress, on_report=print_report,
+                                                      report_script=report, job_configs=job_configs))
 
 
 def run_cluster(cfg: ConvertConfig, jobs, cluster: str, *, unit_frames: int, cpus_per_unit: float = 1,
-                skip_existing: bool, resume: bool, progress: bool) -> int:
+                skip_existing: bool, resume: bool, progress: bool, job_configs: dict | None = None,
+                refused: list | None = None) -> int:
     """Convert every job on a Ray cluster (one progress bar for the whole job); returns the exit code."""
     from ..cluster import convert_on_cluster
 
-    try:
-        reports = convert_on_cluster(cfg, jobs, cluster, resume=resume, skip_existing=skip_existing,
-                                     unit_frames=unit_frames, cpus_per_unit=cpus_per_unit, progress=progress,
-                                     on_report=_print_report)
-    except M2SError as exc:
-        click.echo(f"Error: {exc}", err=True)
-        return USAGE_EXIT
-    except KeyboardInterrupt:
-        click.echo("interrupted: run the same command with --resume to continue", err=True)
-        return 130
-    return _exit_code(reports)
+    return run_jobs(lambda: list(refused or []) + convert_on_cluster(
+        cfg, jobs, cluster, resume=resume, skip_existing=skip_existing, unit_frames=unit_frames,
+        cpus_per_unit=cpus_per_unit, progress=progress, on_report=print_report, job_configs=job_configs))
 
 
-def _print_report(rep) -> None:
-    from tqdm.auto import tqdm
-
-    tqdm.write(rep.summary(), file=sys.stderr if rep.status == "failed" else sys.stdout)
-    for w in rep.warnings:
-        tqdm.write(f"  warning: {w}", file=sys.stderr)
-
-
-def _exit_code(reports) -> int:
-    failed = [r for r in reports if not r.ok]
-    if len(reports) > 1:
-        click.echo(f"{len(reports) - len(failed)} of {len(reports)} file(s) converted"
-                   + (f", {len(failed)} failed" if failed else ""))
-    return 1 if failed else 0
-
-
-__all__ = ["collect_inputs", "convert", "run_batch", "run_cluster"]
+__all__ = ["convert", "run_batch", "run_cluster"]

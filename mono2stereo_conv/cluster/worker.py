@@ -1,6 +1,7 @@
 """Converting one work unit into segments: what a cluster worker runs (plain Python, no Ray here).
 
-A unit's segments go to ``<work folder>/unit_NNNNN/`` and its manifest entry to
+A worker (:class:`UnitWorker`, a long-lived Ray actor per GPU or CPU slot) keeps the loaded converter of the
+job's settings for every unit it converts: the models load once per worker for the whole job. A unit's segments go to ``<work folder>/unit_NNNNN/`` and its manifest entry to
 ``<work folder>/units/unit_NNNNN.json``; the entry is written (atomically, after every segment is durable) only
 when the unit is complete, so an entry always names complete segments. A re-run of a unit (a retried task, a
 resumed job) starts by clearing the unit's folder.
@@ -12,6 +13,7 @@ import dataclasses
 import json
 import os
 import shutil
+import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,13 +27,15 @@ from ..io.segments import Segment, SegmentWriter
 from ..manifest import settings_key
 from ..planner import IMAGE_TIME_BASE
 from ..stages import DisparityRecord
+from ..subtitles.tracks import make_probe
 from ..util import background, replace_durably
 from .units import Unit
 
 PREFETCH_FRAMES = 3
 PROGRESS_EVERY = 8  # frames between two progress reports
 
-_CONVERTERS: dict[tuple, StereoConverter] = {}  # per worker process: models load once, reused by every unit
+_CONVERTERS: dict[tuple, object] = {}  # per worker process: the last settings' loaded converter (or depth source)
+LOAD_SECONDS: list[float] = []  # per worker process: the time of each converter load
 
 
 @dataclass
@@ -81,14 +85,60 @@ def segment_paths(work: Path, result: UnitResult) -> list[Path]:
     return [unit_folder(work, result.number) / s["file"] for s in result.segments]
 
 
-def converter_for(cfg: ConvertConfig) -> StereoConverter:
-    """One loaded converter per settings and visible GPU in this process."""
-    key = (settings_key(cfg), cfg.depth.path, os.environ.get("CUDA_VISIBLE_DEVICES"))
+def _loaded(kind: str, cfg: ConvertConfig, make: Callable):
+    """``make()`` (a load) once while the settings stay the same; other settings replace it, so that one model at
+    a time holds the worker's GPU memory. Every load is timed into ``LOAD_SECONDS``."""
+    key = (kind, settings_key(cfg), cfg.depth.path, os.environ.get("CUDA_VISIBLE_DEVICES"))
     if key not in _CONVERTERS:
+        _CONVERTERS.clear()
+        started = time.perf_counter()
+        _CONVERTERS[key] = make()
+        LOAD_SECONDS.append(time.perf_counter() - started)
+    return _CONVERTERS[key]
+
+
+def converter_for(cfg: ConvertConfig) -> StereoConverter:
+    """The loaded converter of ``cfg`` in this process (loaded on first use, then reused)."""
+    def make() -> StereoConverter:
         converter = StereoConverter(cfg)
         converter.load()
-        _CONVERTERS[key] = converter
-    return _CONVERTERS[key]
+        return converter
+
+    return _loaded("converter", cfg, make)
+
+
+def export_depth_file(src: str, dst: str, cfg: ConvertConfig) -> tuple[int, float]:
+    """``m2s depth`` of one file on a worker, with the worker's loaded depth source: (frames, seconds)."""
+    from ..depth.export import load_depth_source, write_depth_video
+
+    source = _loaded("depth", cfg, lambda: load_depth_source(cfg))
+    started = time.perf_counter()
+    frames = write_depth_video(Path(src), Path(dst), cfg, progress=False, source=source)
+    return frames, time.perf_counter() - started
+
+
+class UnitWorker:
+    """A long-lived worker process (the driver makes it a Ray actor): runs the job's planning passes, units and
+    joins one at a time, its converter loaded once (:func:`converter_for`) and reused by every unit."""
+
+    def __init__(self) -> None:
+        self.units = 0
+
+    def call(self, fn: Callable, *args):
+        """``fn(*args)``: one piece of work the driver hands over (a function of :mod:`.driver`)."""
+        return fn(*args)
+
+    def unit(self, fn: Callable, *args):
+        """``fn(*args)``, a unit (counted)."""
+        result = fn(*args)
+        self.units += 1
+        return result
+
+    def stats(self) -> dict:
+        """This process's converter loads (their seconds), units converted since it started, and its GPU (the
+        ``CUDA_VISIBLE_DEVICES`` Ray gave it; None: none)."""
+        return {"pid": os.getpid(), "loads": len(LOAD_SECONDS), "load_seconds": list(LOAD_SECONDS),
+                "units": self.units, "gpu": os.environ.get("CUDA_VISIBLE_DEVICES")}
 
 
 def unit_frames(reader, unit: Unit) -> Iterator[Frame]:
@@ -167,17 +217,19 @@ def _encode_unit(converter: StereoConverter, reader, plan, unit: Unit, folder: P
                 states["end"] = rec.state
                 return
 
+    probe = make_probe(str(reader.info.path) if not isinstance(reader, ImageReader) else None, cfg, plan.container)
+
     def produce():
-        records = converter.analyse(unit_frames(reader, unit), state, from_index=start)
+        records = converter.analyse(unit_frames(reader, unit), state, from_index=start, first_shot=unit.shot_index)
         for item in converter.render(kept(records)):
-            yield item, converter.pictures(item, plan.layout, plan.encode)
+            yield item, converter.pictures(item, plan.layout, plan.encode), probe.record(item) if probe else None
 
     segments: list[Segment] = []
     writer = SegmentWriter(folder, plan.encode, cfg.output.segment_frames, 0, segments.append)
     count = 0
     try:
-        for item, images in background(produce(), depth=PREFETCH_FRAMES):
-            writer.write(images, item.index, item.frame.pts, item.state)
+        for item, images, record in background(produce(), depth=PREFETCH_FRAMES):
+            writer.write(images, item.index, item.frame.pts, item.state, record)
             count += 1
             if count % PROGRESS_EVERY == 0 or count == unit.frames:
                 on_frames(count)

@@ -50,10 +50,8 @@ def _autocast_dtype(device: torch.device, dtype: torch.dtype | None) -> torch.dt
 
 @dataclass
 class DeviceDisparityFrame(DisparityFrame):
-    """A :class:`DisparityFrame` (numpy contract unchanged) that also keeps the same map on the model's device:
-    ``device_disparity`` (H, W) float32 tensor, read by the torch path instead of uploading ``disparity`` again."""
-
-    device_disparity: torch.Tensor | None = None
+    """A :class:`DisparityFrame` (numpy contract unchanged) whose ``device_disparity`` is set: the same map on the
+    model's device, (H, W) float32, read by the torch path instead of uploading ``disparity`` again."""
 
 
 class StereoVGGTSource(DepthSource):
@@ -85,6 +83,7 @@ class StereoVGGTSource(DepthSource):
     name = "stereovggt"
     metric = True
     accepts_tensors = True
+    can_keep_on_device = True
 
     def __init__(
         self,
@@ -152,21 +151,23 @@ class StereoVGGTSource(DepthSource):
         from .. import weights
 
         paths: dict[str, Path] = {}
-        problems: list[str] = []
+        problems: list[WeightsError] = []
         for role in ("vggt", "moge"):
             key = self.spec.weights[role]
             try:
                 paths[role] = weights.resolve(key, weights_dir=self.weights_dir, allow_download=self.allow_download,
                                               revision=self.revisions.get(weights.get(key).key))
             except WeightsError as exc:
-                problems.append(str(exc))
+                problems.append(exc)
         if problems:
-            raise WeightsError(
-                f"the stereovggt depth source (pipeline {self.spec.name!r}) cannot find its weights: "
-                + " | ".join(problems)
-                + ". Without these files, the `file` depth source still works offline: pass a precomputed depth "
-                "video/image folder with `--depth PATH`."
-            )
+            missing = [p for p in problems if isinstance(p, weights.MissingWeights)]
+            other = [str(p) for p in problems if not isinstance(p, weights.MissingWeights)]
+            needed_by = f"the stereovggt depth source (pipeline {self.spec.name!r})"
+            alternative = ("Or, without these files: the `file` depth source works offline, with a precomputed "
+                           "depth video or image folder: --depth PATH")
+            raise WeightsError("\n".join(other + ([weights.missing_block(missing, needed_by=needed_by,
+                                                                           alternative=alternative)] if missing
+                                                   else [f"{needed_by}: {alternative}"])))
         return paths
 
     def load(self) -> None:

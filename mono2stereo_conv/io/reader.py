@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 MIN_SIDE = 16  # smaller frames cannot hold a meaningful stereo image (and the model grid needs a few patches)
+MAX_FPS = 1000  # a container's rate above this (or a frame shorter than one tick) is a damaged header
+RATE_AGREEMENT = 4  # nor is one this many times off the rate of the decoded timestamps
+MAX_PIXEL_ASPECT = 8  # pixel aspect ratios outside [1/8, 8] are damaged headers (anamorphic video is ~0.7-2)
 DEINTERLACE_MODES = ("auto", "on", "off")
 PEEK_FRAMES = 8  # frames decoded when opening, to read rotation, interlacing and HDR side data
 # Resume seeks land this far (seconds) before the resume point, growing on each retry; then from the start.
@@ -154,6 +157,25 @@ def _rotation_steps(degrees: float | int | None) -> int:
     return int(round(float(degrees) / 90.0)) % 4
 
 
+def _frame_rate(stream, peek: list) -> tuple[float | None, str]:
+    """(frames per second, a warning or ""): the container's average (else guessed) rate when it is possible
+    and agrees with the decoded frames' timestamps within :data:`RATE_AGREEMENT`, else the rate of those
+    timestamps (their median step)."""
+    rate = stream.average_rate or stream.guessed_rate
+    if not rate:
+        return None, ""
+    tb = stream.time_base
+    steps = np.diff(sorted(f.best_effort_timestamp for f in peek if f.best_effort_timestamp is not None))
+    steps = steps[steps > 0]
+    decoded = Fraction(1) / (Fraction(int(np.median(steps))) * tb) if steps.size else None
+    possible = 0 < rate <= MAX_FPS and rate * tb <= 1  # a frame lasts at least one tick of the time base
+    if possible and (decoded is None or 1 / RATE_AGREEMENT <= rate / decoded <= RATE_AGREEMENT):
+        return float(rate), ""
+    shown = f"{float(decoded):.3f} fps from the decoded timestamps" if decoded else "no rate"
+    return (float(decoded) if decoded else None,
+            f"the container's frame rate ({rate}) is impossible (a damaged header?): {shown} used")
+
+
 def _check_size(path: str, width: int, height: int) -> None:
     if width < MIN_SIDE or height < MIN_SIDE:
         raise InputError(
@@ -264,18 +286,21 @@ class VideoReader:
         s = self.stream
         cc = s.codec_context
         peek = self._peek()
-        first = peek[0] if peek else None
-        rotation = _rotation_steps(getattr(first, "rotation", 0) if first is not None else 0) * 90
-        width, height = (first.width, first.height) if first is not None else (cc.width, cc.height)
-        if rotation in (90, 270):
-            width, height = height, width
-        if width and height:
-            _check_size(self.path, width, height)
-        fps = float(s.average_rate) if s.average_rate else (float(s.guessed_rate) if s.guessed_rate else None)
+        if not peek:  # the size, rate and format are those of decoded frames, never a header's alone
+            raise InputError(f"{self.path}: no frame of its video stream ({cc.name}) could be decoded (the file is "
+                             "damaged or truncated)")
+        first = peek[0]
+        self._frame_size = (first.width, first.height)  # every frame is given this size (before rotation)
+        rotation = _rotation_steps(getattr(first, "rotation", 0)) * 90
+        width, height = (first.height, first.width) if rotation in (90, 270) else (first.width, first.height)
+        _check_size(self.path, width, height)
+        if not s.time_base or s.time_base <= 0:
+            raise InputError(f"{self.path}: the video stream's time base ({s.time_base}) is impossible")
+        fps, note = _frame_rate(s, peek)
         duration = self._duration()
         frame_count, exact = self._frame_count(duration, fps)
-        pix = (first.format.name if first is not None else cc.pix_fmt) or ""
-        start = first.best_effort_timestamp if first is not None else None
+        pix = first.format.name or ""
+        start = first.best_effort_timestamp
         start = s.start_time if start is None else start
         info = SourceInfo(
             path=self.path, width=width, height=height, frame_count=frame_count, fps=fps, time_base=s.time_base,
@@ -285,6 +310,8 @@ class VideoReader:
             video_stream_index=s.index, codec=cc.name, pix_fmt=pix or None,
             undecodable_streams=_undecodable(self._container, s.index))
         self._describe_picture(info, peek)
+        if note:
+            info.warnings.append(note)
         if info.undecodable_streams:
             names = ", ".join(f"#{i} {t}" for i, t, _ in info.undecodable_streams)
             info.warnings.append(f"streams without a decoder (copied as they are): {names}")
@@ -302,7 +329,7 @@ class VideoReader:
     def _duration(self) -> float | None:
         """The video stream's duration in seconds: its own, Matroska's DURATION tag, else the container's."""
         s = self.stream
-        if s.duration is not None and s.time_base is not None:
+        if s.duration is not None and s.duration > 0 and s.time_base is not None:
             return float(s.duration * s.time_base)
         tag = s.metadata.get("DURATION")
         if tag:
@@ -311,7 +338,7 @@ class VideoReader:
                 return int(h) * 3600 + int(m) * 60 + float(sec)
             except ValueError:
                 pass
-        if self._container.duration:
+        if self._container.duration and self._container.duration > 0:
             return self._container.duration / 1_000_000
         return None
 
@@ -350,8 +377,11 @@ class VideoReader:
         info.color_matrix = _MATRIX.get(src.colorspace)
         info.color_range = _RANGE.get(src.color_range)
         info.chroma_location = _CHROMA_LOC.get(self._chroma_location())
-        sar = s.sample_aspect_ratio or cc.sample_aspect_ratio
+        sar = s.sample_aspect_ratio or cc.sample_aspect_ratio  # PyAV's frames do not carry it
         info.sample_aspect_ratio = Fraction(sar) if sar else Fraction(1)
+        if not 1 / MAX_PIXEL_ASPECT <= info.sample_aspect_ratio <= MAX_PIXEL_ASPECT:
+            info.warnings.append(f"pixel aspect ratio {sar} is impossible (a damaged header?): square pixels used")
+            info.sample_aspect_ratio = Fraction(1)
         if info.width and info.height:
             w, h = (info.height, info.width) if info.rotation in (90, 270) else (info.width, info.height)
             dar = Fraction(w, h) * info.sample_aspect_ratio
@@ -470,7 +500,15 @@ class VideoReader:
         pix = frame.format.name
         rng = frame.color_range if frame.color_range in (_RANGE_LIMITED, _RANGE_FULL) else (
             _RANGE_FULL if pix.startswith("yuvj") else _RANGE_LIMITED)
-        out = frame.reformat(format="rgb48le" if deep else "rgb24", src_colorspace=matrix, src_color_range=rng)
+        size = {}
+        if (frame.width, frame.height) != self._frame_size:  # a damaged header mid-stream: FFmpeg scales too
+            size = {"width": self._frame_size[0], "height": self._frame_size[1]}
+            note = (f"the picture size changes from {'x'.join(map(str, self._frame_size))} to {frame.width}x"
+                    f"{frame.height} (a damaged header?): such frames are scaled back, as FFmpeg does")
+            if note not in self.decode_errors:
+                self.decode_errors.append(note)
+        out = frame.reformat(format="rgb48le" if deep else "rgb24", src_colorspace=matrix, src_color_range=rng,
+                             **size)
         rgb = out.to_ndarray()
         steps = self.info.rotation // 90
         if steps:
@@ -575,13 +613,82 @@ def _chain(first, rest: Iterator) -> Iterator:
         yield frame
 
 
+# EXIF orientation (tag 0x0112) -> the numpy transform that makes the stored pixels upright (Pillow's
+# ImageOps.exif_transpose does the same on 8-bit images; tests/test_photo.py checks every value against it)
+_UPRIGHT = {
+    2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+    5: lambda a: a.transpose(1, 0, 2), 6: lambda a: np.rot90(a, -1), 7: lambda a: a.transpose(1, 0, 2)[::-1, ::-1],
+    8: lambda a: np.rot90(a, 1),
+}
+
+
+def exif_orientation(path: str | Path) -> int:
+    """The EXIF orientation (1..8) of an image file, 1 when it has none (or Pillow cannot read its metadata)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            value = im.getexif().get(0x0112, 1)
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError):
+        return 1
+    return value if isinstance(value, int) and 1 <= value <= 8 else 1
+
+
+def _stored_pixels(path: Path) -> np.ndarray:
+    """The pixels as stored (not rotated), at their bit depth, as OpenCV gives them (grey, BGR or BGRA). A TIFF is
+    read by tifffile (OpenCV applies a TIFF's orientation itself, and fails on the ones that swap the axes), or by
+    Pillow at 8 bits when it is neither RGB nor grey (palette, CMYK)."""
+    if path.suffix.lower() not in (".tif", ".tiff"):
+        import cv2
+
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise InputError(f"{path}: not a readable image")
+        return img
+    import tifffile
+    from PIL import Image
+
+    try:
+        with tifffile.TiffFile(path) as tif:
+            page = tif.pages.first
+            plain = page.photometric in (tifffile.PHOTOMETRIC.RGB, tifffile.PHOTOMETRIC.MINISBLACK) \
+                and page.dtype in (np.uint8, np.uint16)
+            img = page.asarray() if plain else None
+            axes = page.axes
+        if img is None:
+            with Image.open(path) as im:
+                img = np.asarray(im.convert("RGB"))
+        elif img.ndim == 3 and axes.startswith("S"):  # planar: samples first
+            img = np.moveaxis(img, 0, -1)
+    except (tifffile.TiffFileError, OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable image ({exc})") from None
+    return np.ascontiguousarray(img[:, :, [2, 1, 0, 3][:img.shape[2]]] if img.ndim == 3 else img)
+
+
+def load_image(path: str | Path, high_bit_depth: bool = False) -> np.ndarray:
+    """One image file as upright (H, W, 3) RGB: uint8, or uint16 0..65535 for a 16-bit file with
+    ``high_bit_depth`` (else its high byte). The EXIF orientation is applied; grey is repeated to RGB, alpha is
+    composited on white (as VGGT's loader does)."""
+    img = _stored_pixels(Path(path))
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    elif img.shape[2] == 4:
+        top = 65535 if img.dtype == np.uint16 else 255
+        alpha = img[:, :, 3:4].astype(np.float32) / top
+        img = (img[:, :, :3] * alpha + top * (1 - alpha)).astype(img.dtype)
+    if img.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"{path}: {img.dtype} pixels are not supported (8- or 16-bit images)")
+    if img.dtype == np.uint16 and not high_bit_depth:
+        img = (img >> 8).astype(np.uint8)
+    upright = _UPRIGHT.get(exif_orientation(path))
+    img = img[:, :, ::-1]  # BGR -> RGB
+    return np.ascontiguousarray(upright(img) if upright else img)
+
+
 class ImageReader:
     """Read one still image or a folder of images (sorted by name) as a frame sequence."""
 
     def __init__(self, path: str | Path):
-        import cv2
-
-        self._cv2 = cv2
         p = Path(path)
         if not p.exists():
             raise InputError(f"{p}: no such file or folder")
@@ -597,30 +704,17 @@ class ImageReader:
         self.path = str(p)
         self.decode_errors: list[str] = []
         self.lost_frames = 0
-        first = self._load(files[0])
+        first = load_image(files[0])
         h, w = first.shape[:2]
         _check_size(str(files[0]), w, h)
         self.info = SourceInfo(path=self.path, width=w, height=h, frame_count=len(files), fps=None, time_base=None,
                                is_image=True, frame_count_exact=True, sample_aspect_ratio=Fraction(1),
                                display_aspect_ratio=Fraction(w, h))
 
-    def _load(self, f: Path) -> np.ndarray:
-        img = self._cv2.imread(str(f), self._cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(f"{f}: not a readable image")
-        if img.ndim == 2:
-            img = np.repeat(img[:, :, None], 3, axis=2)
-        elif img.shape[2] == 4:  # composite on white, as VGGT's loader does
-            alpha = img[:, :, 3:4].astype(np.float32) / (65535.0 if img.dtype == np.uint16 else 255.0)
-            img = (img[:, :, :3] * alpha + (65535 if img.dtype == np.uint16 else 255) * (1 - alpha)).astype(img.dtype)
-        if img.dtype == np.uint16:
-            img = (img.astype(np.uint32) * 255 // 65535).astype(np.uint8)
-        return np.ascontiguousarray(img[:, :, ::-1])  # BGR -> RGB
-
     def frames(self, start_pts: int | None = None, start_index: int = 0,
                high_bit_depth: bool = False) -> Iterator[Frame]:
         for i, f in enumerate(self.files[start_index:], start=start_index):
-            rgb = self._load(f)
+            rgb = load_image(f)
             if rgb.shape[:2] != (self.info.height, self.info.width):
                 self.decode_errors.append(f"{f}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the first image")
                 return

@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import torch
 
 from ..config import StereoConfig
 
@@ -171,14 +172,30 @@ class StereoMapper:
         plan = plan or self.comfort(stats, metric)
         # one new array, then in-place passes
         out = np.nan_to_num(raw.astype(np.float32), copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-        np.maximum(out, np.float32(0.0), out=out)
-        np.divide(out, np.float32(stats.scale), out=out)
-        unit = self.shape_scale(plan.mode, stats)
-        if plan.mode == "divergence":
-            np.subtract(out, np.float32(stats.low), out=out)
-            np.divide(out, np.float32(max(stats.high - stats.low, 1e-6)), out=out)
-            np.clip(out, np.float32(0.0), np.float32(1.0), out=out)
-        np.multiply(out, np.float32(unit * plan.gain), out=out)
-        np.subtract(out, np.float32(plan.shift_px), out=out)
-        return np.clip(out, np.float32(-plan.behind_px), np.float32(plan.front_px), out=out)
+        return self._map_in_place(out, stats, plan, np.float32, lambda a, lo, hi: np.clip(a, lo, hi, out=a))
 
+    def map_tensor(self, raw: torch.Tensor, stats: ScaleStats, plan: ComfortMap) -> torch.Tensor:
+        """:meth:`__call__` on a (H, W) float raw disparity tensor on any device -> (H, W) float32 pixel disparity
+        tensor on the same device; ``raw`` is not modified."""
+        out = torch.nan_to_num(raw.to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0)  # a new tensor
+
+        def scalar(value: float) -> torch.Tensor:
+            return torch.tensor(np.float32(value), dtype=torch.float32, device=raw.device)
+
+        return self._map_in_place(out, stats, plan, scalar, lambda a, lo, hi: torch.clamp(a, lo, hi, out=a))
+
+    def _map_in_place(self, out, stats: ScaleStats, plan: ComfortMap, scalar, clip):
+        """The mapping's arithmetic, written once for both backends: ``out`` a float32 numpy array or torch tensor
+        of the finite raw map, changed in place and returned; ``scalar(v)`` a float32 scalar of its kind,
+        ``clip(a, lo, hi)`` clips ``a`` in place."""
+        if not (np.isfinite(stats.scale) and stats.scale > 0):
+            raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
+        out = clip(out, scalar(0.0), None)
+        out /= scalar(stats.scale)
+        if plan.mode == "divergence":
+            out -= scalar(stats.low)
+            out /= scalar(max(stats.high - stats.low, 1e-6))
+            out = clip(out, scalar(0.0), scalar(1.0))
+        out *= scalar(self.shape_scale(plan.mode, stats) * plan.gain)
+        out -= scalar(plan.shift_px)
+        return clip(out, scalar(-plan.behind_px), scalar(plan.front_px))

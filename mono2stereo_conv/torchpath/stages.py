@@ -27,8 +27,9 @@ from ..io.reader import Frame
 from ..stages.records import DepthRecord, DisparityRecord, StatsRecord, StereoFrame
 from ..stages.depth import DepthStage
 from ..stages.mapping import DisparityMapping
+from ..synthesis import symmetric_views
 from ..synthesis.strength import ComfortMap, ScaleStats, StereoMapper
-from ..synthesis.warp import DEFAULT_EDGE_THRESHOLD, DEFAULT_SNAP_RADIUS, _warp_core, snap_depth_edges
+from ..synthesis.warp import DEFAULT_EDGE_THRESHOLD, DEFAULT_SNAP_RADIUS, warp_core, snap_depth_edges
 from .fast_fill import fast_fill_batch
 
 
@@ -62,16 +63,15 @@ class DeviceStereoFrame:
 class DeviceDepthStage(DepthStage):
     """Batches of ``source.batch_size`` frames: uploaded once to ``device``, predicted, passed on as DeviceFrames.
 
-    A source with ``accepts_tensors = True`` on the same device gets the uploaded (B, H, W, 3) uint8 batch itself;
+    A source with ``DepthSource.accepts_tensors`` on the same device gets the uploaded (B, H, W, 3) uint8 batch itself;
     any other source gets the numpy frames, as in :class:`~mono2stereo_conv.stages.DepthStage`.
     """
 
     def __init__(self, source: DepthSource, device: torch.device):
         super().__init__(source)
         self.device = torch.device(device)
-        source_device = getattr(source, "device", None)
-        self.share_upload = bool(getattr(source, "accepts_tensors", False)) and source_device is not None \
-            and torch.device(source_device) == self.device
+        self.share_upload = source.accepts_tensors and source.device is not None \
+            and torch.device(source.device) == self.device
 
     def _upload(self, batch: list[Frame]) -> torch.Tensor:
         host = torch.from_numpy(np.stack([f.rgb for f in batch]))
@@ -98,29 +98,17 @@ class DeviceDepthStage(DepthStage):
 
 
 def map_disparity(raw: torch.Tensor, stats: ScaleStats, mapper: StereoMapper, plan: ComfortMap) -> torch.Tensor:
-    """``StereoMapper.__call__`` on a (H, W) float32 tensor: the same float32 operations in the same order."""
-    if not (np.isfinite(stats.scale) and stats.scale > 0):
-        raise ValueError(f"stats.scale must be finite and > 0, got {stats.scale}")
-
-    def f32(value: float) -> torch.Tensor:
-        return torch.tensor(np.float32(value), dtype=torch.float32, device=raw.device)
-
-    out = torch.nan_to_num(raw.to(torch.float32), nan=0.0, posinf=0.0, neginf=0.0).clamp_min_(0.0)
-    out = out / f32(stats.scale)
-    if plan.mode == "divergence":
-        out = ((out - f32(stats.low)) / f32(max(stats.high - stats.low, 1e-6))).clamp_(0.0, 1.0)
-    out = out * f32(mapper.shape_scale(plan.mode, stats) * plan.gain)
-    out = out - f32(plan.shift_px)
-    return torch.maximum(torch.minimum(out, f32(plan.front_px)), f32(-plan.behind_px))
+    """``StereoMapper.__call__`` on a (H, W) float32 tensor on any device (:meth:`StereoMapper.map_tensor`)."""
+    return mapper.map_tensor(raw, stats, plan)
 
 
 class TorchDisparityMapping(DisparityMapping):
     """:class:`~mono2stereo_conv.stages.DisparityMapping` on the device: records carry (H, W) float32 tensors.
 
     The comfort model and its rate limits (and so the resume state) are the numpy stage's; only the per-pixel
-    map runs on ``device``. The source's map is taken from ``raw.device_disparity`` when the source left it on
-    the device, otherwise the (small, model-resolution) numpy map is uploaded; the bilinear resize (half-pixel
-    centres, as OpenCV's INTER_LINEAR) runs on the device too.
+    map runs on ``device``. The source's map is taken from ``DisparityFrame.device_disparity`` when the source
+    left it on the device, otherwise the (small, model-resolution) numpy map is uploaded; the bilinear resize
+    (half-pixel centres, as OpenCV's INTER_LINEAR) runs on the device too.
     """
 
     def __init__(self, stereo: StereoConfig, frame_size: tuple[int, int], device: torch.device,
@@ -129,7 +117,7 @@ class TorchDisparityMapping(DisparityMapping):
         self.device = torch.device(device)
 
     def map(self, rec: StatsRecord) -> torch.Tensor:
-        raw = getattr(rec.raw, "device_disparity", None)
+        raw = rec.raw.device_disparity
         if raw is None or raw.device != self.device:
             raw = torch.from_numpy(rec.raw.disparity).to(self.device)
         raw = raw.to(torch.float32)
@@ -144,7 +132,7 @@ def warp_batch(images: torch.Tensor, disparity: torch.Tensor, *, edge_threshold:
     """``forward_warp(..., return_depth_order=True)`` of a (B, H, W, 3) uint8 batch by (B, H, W) float32, through
     the torch warp core on every device (the CPU's numba kernel computes the same bits)."""
     disparity = snap_depth_edges(disparity, float(edge_threshold), int(snap_radius))
-    warped, holes, depth = _warp_core(images, disparity, float(edge_threshold))
+    warped, holes, depth = warp_core(images, disparity, float(edge_threshold))
     return warped.round_().clamp_(0, 255).to(torch.uint8), holes, depth
 
 
@@ -194,7 +182,7 @@ def batch_filler(filler: str | Callable[..., Any]) -> BatchFiller:
 class TorchViewSynthesis:
     """:class:`~mono2stereo_conv.stages.ViewSynthesis` on the device, ``batch_size`` records per warp and fill.
 
-    Symmetric stereo warps both eyes in one batch (the left eye on the mirrored frame, as ``synthesize_pair``).
+    Symmetric stereo warps both eyes in one batch (:func:`~mono2stereo_conv.synthesis.symmetric_views`).
     ``new_shot`` reaches the filler for the first eye only, as on the numpy path.
     """
 
@@ -224,12 +212,8 @@ class TorchViewSynthesis:
                 rights = self._view(lefts, disparity, shots)
                 views = list(zip(lefts, rights, strict=True))
             else:
-                # interleaved (right eye, mirrored left eye) per frame: a temporal filler sees the numpy path's order
-                half = disparity * 0.5
-                images = torch.stack([lefts, lefts.flip(2)], dim=1).flatten(0, 1)
-                both = self._view(images, torch.stack([half, half.flip(2)], dim=1).flatten(0, 1),
-                                  [flag for shot in shots for flag in (shot, False)])
-                views = list(zip(both[1::2].flip(2), both[0::2], strict=True))
+                views = list(zip(*symmetric_views(lefts, disparity, shots, self._view, _mirror, _interleave),
+                                 strict=True))
         for rec, (left, right) in zip(records, views, strict=True):
             yield DeviceStereoFrame(rec.frame, left, right, rec.disparity, rec.state)
 
@@ -238,8 +222,16 @@ class TorchViewSynthesis:
         return self.fill(lefts, disparity, warped, holes, depth, shots)
 
 
+def _mirror(batch: torch.Tensor) -> torch.Tensor:
+    return batch.flip(2)
+
+
+def _interleave(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.stack([a, b], dim=1).flatten(0, 1)
+
+
 def _device_rgb(frame: Frame, device: torch.device) -> torch.Tensor:
-    rgb = getattr(frame, "device_rgb", None)
+    rgb = frame.device_rgb if isinstance(frame, DeviceFrame) and frame.device_rgb is not None else None
     if rgb is None:
         rgb = torch.from_numpy(frame.rgb)
     return rgb.to(device)
