@@ -104,6 +104,17 @@ def test_config_checks():
         build_config(overrides={"fill": {"temporal_frames": 0}})
 
 
+def test_auto_on_cuda_picks_the_numpy_backend_for_the_temporal_fill(monkeypatch):
+    import torch
+
+    import mono2stereo_conv.devices as devices
+    from mono2stereo_conv.backend import NumpyBackend, TorchBackend, choose_backend
+
+    monkeypatch.setattr(devices, "resolve_device", lambda device: torch.device("cuda"))
+    for method, kind in (("temporal", NumpyBackend), ("fast", TorchBackend)):
+        assert type(choose_backend(build_config(overrides={"fill": {"method": method}}))) is kind
+
+
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
     folder = tmp_path_factory.mktemp("temporal_clip")
@@ -172,3 +183,49 @@ def test_symmetric_stereo_fills_both_eyes(sequences):
         assert all(same) if name == "static" else not any(same)
         if name == "crossing":
             assert any(not np.array_equal(o.left, p[0]) for o, p in zip(outs, pairs, strict=True))
+
+
+def test_a_regraded_shot_resumes_each_gap_from_its_look_back(tmp_path):
+    """Four shots of 10 frames, segments of 6: regrading shot 2 (frames 10-19) re-renders the gap [6, 24), which
+    starts and ends mid-shot; it decodes from the look-back of frame 6 and emits from 6 on, the kept segments stay. The
+    result is the conversion made with the new grading from the start."""
+    import dataclasses
+
+    from mono2stereo_conv.config import GradingConfig, ShotOverride
+    from synthetic_scenes import Sequence
+
+    cut = scenes((96, 160), 20)["cut"]
+    seq = Sequence("four", *(np.concatenate([getattr(cut, f)] * 2) for f in ("left", "right", "disparity")),
+                   [10, 20, 30])
+    video, depth = tmp_path / "four.mp4", tmp_path / "four_depth.mkv"
+    write_clip(seq, video, depth)
+    base = build_config(overrides={
+        "depth": {"source": "file", "path": str(depth)}, "fill": {"method": "temporal", "temporal_frames": 3},
+        "device": "cpu", "output": {"codec": "libx264", "preset": "ultrafast", "crf": 0, "segment_frames": 6}})
+    v1, v2 = (dataclasses.replace(base, grading=GradingConfig((ShotOverride(shot=2, convergence=c),)))
+              for c in (0.2, 0.9))
+    ref, dst = tmp_path / "ref.mkv", tmp_path / "out.mkv"
+    assert convert_file(video, ref, v2, progress=False).status == "ok"
+    assert convert_file(video, dst, v1, progress=False, keep_work=True).status == "ok"
+    first = decoded_frames(dst)
+    report = convert_file(video, dst, v2, progress=False, resume=True)
+    assert report.status == "ok", report.message
+    out, expected = decoded_frames(dst), decoded_frames(ref)
+    assert not all(np.array_equal(a, b) for a, b in zip(first[10:20], expected[10:20], strict=True))
+    assert len(out) == len(expected) == 40
+    for i, (a, b) in enumerate(zip(out, expected, strict=True)):
+        assert np.array_equal(a, b), i
+
+
+def test_the_floating_window_masks_the_temporal_fills_views():
+    """The scene of tests/test_floating_window.py: the same bands as with the fast fill, black over the eye."""
+    from test_floating_window import convert
+
+    from mono2stereo_conv.stages.window import window_widths
+
+    outs, _ = convert(fill={"method": "temporal", "temporal_frames": 2})
+    fast, _ = convert()
+    assert [window_widths(o.state) for o in outs] == [window_widths(o.state) for o in fast]
+    masked = [o for o in outs if window_widths(o.state)[0] >= 3]
+    assert masked and all((o.left[:, :int(window_widths(o.state)[0])] == 0).all() for o in masked)
+    assert any(not np.array_equal(o.right, f.right) for o, f in zip(outs, fast, strict=True))
