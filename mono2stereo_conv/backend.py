@@ -4,7 +4,8 @@ A backend owns what differs between the two paths: the depth, mapping and synthe
 Python API (numpy :class:`~mono2stereo_conv.stages.StereoFrame`) and to the encoder (pictures), the encoder choice
 (NVENC on CUDA), how a depth source is set up for it, and whether frames may stay uint16 (high bit depth).
 ``ConvertConfig.synthesis.backend``: ``"numpy"``, ``"torch"`` (any device, the CPU included) or ``"auto"`` (torch
-when the device is CUDA). ``device`` is where the models run on either backend (``ConvertConfig.device`` resolved).
+when the device is CUDA, but numpy for the temporal fill). ``device`` is where the models run on either backend
+(``ConvertConfig.device`` resolved).
 """
 
 from __future__ import annotations
@@ -112,10 +113,12 @@ class TorchBackend(Backend):
 
 
 def choose_backend(config: ConvertConfig) -> Backend:
-    """The backend ``config`` asks for, with ``config.device`` resolved once (``"auto"``: CUDA when present)."""
+    """The backend ``config`` asks for, with ``config.device`` resolved once (``"auto"``: CUDA when present). The
+    temporal fill has no torch twin: ``auto`` picks numpy for it (``torch`` with it is refused by the config's own
+    validation, :class:`~mono2stereo_conv.config.ConvertConfig`)."""
     from .devices import resolve_device
 
     device = resolve_device(config.device)
-    backend = config.synthesis.backend
-    on_device = backend == "torch" or (backend == "auto" and device.type == "cuda")
+    backend, temporal = config.synthesis.backend, config.fill.method == "temporal"
+    on_device = backend == "torch" or (backend == "auto" and device.type == "cuda" and not temporal)
     return (TorchBackend if on_device else NumpyBackend)(device, config.depth.batch_size)

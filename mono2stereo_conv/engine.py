@@ -330,9 +330,10 @@ class _Conversion:
 
         first, first_pts, state, end = gap
         conv, out, fps = self.converter, self.cfg.output, reader.info.fps
-        decoded = self._frames(reader, first, first_pts)
+        resume = conv.resume_plan(state, first, first_pts)  # the temporal fill decodes from its look-back
+        decoded = self._frames(reader, resume.index, resume.pts)
         head = next(decoded, None)  # its time lets a depth file seek to the resume point
-        conv.start(reader.info, resume_index=first, resume_time=head.exact_time if head else None)
+        conv.start(reader.info, resume_index=resume.index, resume_time=head.exact_time if head else None)
         frames = itertools.chain([head], decoded) if head is not None else decoded
         written: list[tuple[int, int, float]] = []  # (index, shot, time) of the frames in the open segment
 
@@ -345,7 +346,7 @@ class _Conversion:
         probe = make_probe(str(self.src) if isinstance(reader, VideoReader) else None, self.cfg, plan.container)
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
-            for item in conv.process(frames, state):
+            for item in conv.process(frames, resume.state, emit_from=resume.emit_from):
                 if end is not None and item.index >= end:
                     return
                 if self.rows is not None:

@@ -16,6 +16,7 @@ from ..config import (
     BACKENDS,
     CODECS,
     DEPTH_SOURCES,
+    FILL_METHODS,
     IMAGE_FORMATS,
     LAYOUTS,
     SUBTITLE_MODES,
@@ -146,7 +147,9 @@ _OPTIONS = [
         help="Comfort limit behind the screen, % of the width."),
     _opt("--symmetric/--left-untouched", param="symmetric",
         help="Synthesise both eyes, or keep the input as the left eye."),
-    _opt("--inpaint", param="inpaint", type=click.Choice(["fast", "mono2stereo"]), help="Hole filling."),
+    _opt("--inpaint", param="inpaint", type=click.Choice(list(FILL_METHODS)),
+        help="Hole filling: fast (from the row), temporal (from nearby frames of the shot, then fast), mono2stereo "
+             "(diffusion)."),
     _opt("--inpaint-steps", param="inpaint_steps", type=click.IntRange(1, 1000), help="DDIM steps of mono2stereo."),
     _opt("--segment-frames", param="segment_frames", type=click.IntRange(1, 100000), help="Frames per resumable segment."),
     _opt("--name-style", param="name_style", type=click.Choice(NAME_STYLES),
