@@ -108,3 +108,28 @@ def test_the_template_lists_every_shot_and_is_a_no_op(tmp_path):
         assert result.exit_code == 0, result.output
     a, b = decoded_frames(tmp_path / "plain.mkv"), decoded_frames(tmp_path / "templated.mkv")
     assert len(a) == 40 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def test_analyze_of_a_folder_of_films_with_their_depth_folder(tmp_path):
+    """`m2s analyze films/ --depth depths/`: one depth script per film, mirrored, each from its own depth file (the
+    one `m2s convert --depth DIR` would use), the same numbers as analysing the film alone; a film without a depth
+    file is one FAILED line naming where it was looked for, and the others are still analysed."""
+    films, depths = tmp_path / "films", tmp_path / "depths"
+    (films / "sub").mkdir(parents=True)
+    (depths / "sub").mkdir(parents=True)
+    a, a_depth = shots_clip(films / "a", 20, (9,), audio=False)
+    b, b_depth = shots_clip(films / "sub" / "b", 16, (), audio=False)
+    shots_clip(films / "c", 12, (), audio=False)[1].unlink()  # no depth for c
+    a_depth.rename(depths / "a.depth.mkv")  # the name m2s depth writes
+    b_depth.rename(depths / "sub" / "b_depth.mkv")  # another tool's convention
+    out = tmp_path / "scripts"
+    result = CliRunner().invoke(main, ["analyze", str(films), "-r", "--depth", str(depths), "-o", str(out)])
+    assert result.exit_code == 1, result.output
+    assert "2 of 3 file(s) converted, 1 failed" in result.output
+    assert "c.mp4" in result.output and "no depth for it" in result.output
+    alone = tmp_path / "alone"
+    assert CliRunner().invoke(main, ["analyze", str(a), "--depth", str(depths / "a.depth.mkv"), "-o",
+                                     str(alone)]).exit_code == 0
+    assert (out / "a.script" / "script.csv").read_text() == (alone / "script.csv").read_text()
+    rows = list(csv.DictReader(open(out / "sub" / "b.script" / "script.csv", encoding="utf-8")))
+    assert len(rows) == 16 and not (out / "c.script").exists()
