@@ -13,11 +13,10 @@ hole pixel copies the nearest valid pixel of the row on its far side, no blendin
 measured side by side with the same warp input and mask, see ``IW3_FIGURES``), and the ``mono2stereo`` diffusion
 fill with tiny random components (its temporal reuse on: the 1.02 frame follows the d frame in the same shot).
 
-Pairs: Middlebury motorcycle (``skimage.data.stereo_motorcycle()``, always) and Middlebury 2006 Aloe when
-``--aloe DIR`` names a folder holding OpenCV's ``samples/data`` copies ``aloeL.jpg``, ``aloeR.jpg``,
-``aloeGT.png`` (full size 1282x1110, disparity in pixels, 0 = unknown); with ``--aloe-iw3-holes PNG`` its iw3
-hole mask is added to the union (default: ``tests/data/steadiness/aloe_iw3_holes.png``). The Aloe images are not
-in this repository (Middlebury data, not redistributed here).
+Pairs: Middlebury motorcycle (``skimage.data.stereo_motorcycle()``) and Middlebury 2006 Aloe from ``--aloe DIR``
+(default ``tests/data/aloe``: OpenCV's ``samples/data`` copies ``aloeL.jpg``, ``aloeR.jpg``, ``aloeGT.png``, full
+size 1282x1110, disparity in pixels, 0 = unknown); with ``--aloe-iw3-holes PNG`` its iw3 hole mask is added to the
+union (default: ``tests/data/steadiness/aloe_iw3_holes.png``).
 
 ``fast`` is called with the left view and its disparity (``fast_fill(..., left=left, disparity=d)``, as
 ``synthesize_view`` does). Figures on this machine (numpy, one frame pair): motorcycle steadiness 1.95 in the union
@@ -197,7 +196,8 @@ def tiny_diffusion_fill() -> Fill:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--aloe", type=Path, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png")
+    parser.add_argument("--aloe", type=Path, default=REPO / "tests" / "data" / "aloe",
+                        help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png [default: tests/data/aloe]")
     parser.add_argument("--aloe-iw3-holes", type=Path, default=ALOE_IW3_HOLES,
                         help="iw3's hole mask PNG for Aloe (mask > 0; default: the committed one)")
     parser.add_argument("--no-diffusion", action="store_true", help="skip the tiny diffusion fill")
