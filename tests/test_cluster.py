@@ -164,7 +164,9 @@ def test_a_worker_killed_mid_unit_costs_that_unit_only(cluster, tmp_path, pictur
     killer.join()
     assert killed and reports[0].status == "ok", reports[0].message
     encoded = cluster_hooks.collect(pictures)
-    assert len(encoded) > 40, "the killed unit was not converted again"
+    # the busy worker killed may hold a unit that had encoded nothing yet (then no frame is encoded twice): that
+    # every frame is there, each with the single process's picture, is what shows its unit was converted again
+    assert len(encoded) >= 40
     assert dict(encoded) == single
     assert_same_output(tmp_path / "single" / "film.mkv", out)
 
