@@ -4,7 +4,9 @@
   monocular disparity error (EPE, > 7/9/15 px).
 * :mod:`.structural`: PCA-SSIM and Boundary F-score of patch-token maps.
 * :mod:`.datasets`: KITTI 2015, Middlebury 2014, ETH3D two-view, Mono2Stereo test set and generic folders; PFM I/O.
-* :mod:`.runner`: evaluation loops and prediction sources; :mod:`.report`: tables, CSV/JSON, PNG figures.
+* :mod:`.conversion`, :mod:`.disparity`, :mod:`.structure`, :mod:`.fov`: one evaluation each (loop and
+  prediction sources), sharing :mod:`.common`; :mod:`.runner` re-exports them.
+* :mod:`.report`: tables, CSV/JSON, PNG figures.
 * :mod:`.cli`: ``eval_group`` (click), registered as ``m2s eval``.
 
 Importing this package loads no model and no torch.

@@ -12,7 +12,7 @@ Stereo conversion (Mono2Stereo definitions, ``song2yu/Mono2Stereo: utils_depth/m
 Monocular disparity (StereoVGGT's "optimally scaled prediction"): EPE and the percentage of pixels whose error
 exceeds 7, 9 and 15 px. The paper's protocol (its monocular-depth ablation section) selects **one global scale
 factor per model** (and dataset) that minimises the disparity error: :data:`SCALE_MODES` ``"global"`` (the
-default of the evaluation loop, :func:`mono2stereo_conv.eval.runner.evaluate_disparity`). ``"per-image"`` fits one
+default of the evaluation loop, :func:`mono2stereo_conv.eval.disparity.evaluate_disparity`). ``"per-image"`` fits one
 scale per image instead - note that it cancels any focal length and baseline error exactly, so it measures the
 shape of the disparity only - and ``"none"`` measures the prediction unscaled (for a model: ``d = f_model·B/z`` with
 the dataset's baseline). The fit (:data:`FIT_METHODS`) ``"l1"`` is the exact minimiser of the EPE itself:
