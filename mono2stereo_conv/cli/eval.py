@@ -132,7 +132,29 @@ def _figures_for(figures: Path | None, label: str, several: bool) -> Path | None
     return figures / label.replace("/", "_")
 
 
-_run = run_reporting_errors
+def _run_methods(task, dataset, dataset_format, make_sources, evaluate, plot_keys, outputs) -> None:
+    """The loop every command shares: open the dataset, evaluate each method, print and write the results.
+
+    Args:
+        make_sources: ``() -> [(label, settings, build)]``, called after the dataset opened; ``build()`` returns
+            the method's predictor and ``settings`` are recorded in its result.
+        evaluate: ``(samples, predictor, figures_dir) -> EvalResult``.
+        outputs: ``(csv_path, json_path, plot, figures)`` as given on the command line.
+    """
+    csv_path, json_path, plot, figures = outputs
+
+    def work():
+        samples = _open(dataset, dataset_format)
+        sources = make_sources()
+        several = len(sources) > 1
+        results = []
+        for label, settings, build in sources:
+            result = evaluate(samples, build(), _figures_for(figures, label, several))
+            result.settings.update(settings)
+            results.append((label, result))
+        _finish(task, samples, results, csv_path, json_path, plot, plot_keys)
+
+    run_reporting_errors(work)
 
 
 def _model_options(func):
@@ -188,29 +210,25 @@ def eval_group() -> None:
 def conversion_command(dataset, dataset_format, limit, predictions, methods, gray, pipelines, weights_dir,
                        num_tokens, device, baseline, csv_path, json_path, plot, figures):
     """Mono2Stereo metrics (RMSE, MAE, PSNR, SSIM, SIoU) of generated right views."""
-    from ..eval import runner  # noqa: PLC0415
+    from ..eval import conversion  # noqa: PLC0415
 
     if not predictions and not methods and not pipelines:
         raise click.UsageError("give --predictions DIR, --method copy-left|warp-gt and/or --pipeline NAME")
 
-    def work():
-        samples = _open(dataset, dataset_format)
-        sources = [(label, lambda p=path: runner.right_view_folder_predictor(p))
-                   for label, path in zip(_labels(predictions), predictions, strict=True)]
-        baselines = {"copy-left": runner.copy_left_predictor, "warp-gt": runner.warp_gt_predictor}
-        sources += [(name, baselines[name]) for name in dict.fromkeys(methods)]
-        sources += [(label, lambda b=build: runner.model_right_view_predictor(b(), baseline=baseline))
-                    for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
-        several = len(sources) > 1
-        results = []
-        for label, build in sources:
-            result = runner.evaluate_conversion(samples, build(), gray=gray, limit=limit,
-                                                figures_dir=_figures_for(figures, label, several))
-            result.settings.update(predictions=label)
-            results.append((label, result))
-        _finish("conversion", samples, results, csv_path, json_path, plot, ("rmse", "mae", "psnr", "ssim", "siou"))
+    def sources():
+        found = [(label, lambda p=path: conversion.right_view_folder_predictor(p))
+                 for label, path in zip(_labels(predictions), predictions, strict=True)]
+        baselines = {"copy-left": conversion.copy_left_predictor, "warp-gt": conversion.warp_gt_predictor}
+        found += [(name, baselines[name]) for name in dict.fromkeys(methods)]
+        found += [(label, lambda b=build: conversion.model_right_view_predictor(b(), baseline=baseline))
+                  for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
+        return [(label, {"predictions": label}, build) for label, build in found]
 
-    _run(work)
+    def evaluate(samples, predict, figures_dir):
+        return conversion.evaluate_conversion(samples, predict, gray=gray, limit=limit, figures_dir=figures_dir)
+
+    _run_methods("conversion", dataset, dataset_format, sources, evaluate, ("rmse", "mae", "psnr", "ssim", "siou"),
+                 (csv_path, json_path, plot, figures))
 
 
 def _parse_thresholds(ctx, param, value: str) -> tuple[float, ...]:
@@ -245,29 +263,25 @@ def _parse_thresholds(ctx, param, value: str) -> tuple[float, ...]:
 def disparity_command(dataset, dataset_format, limit, predictions, pipelines, weights_dir, num_tokens, device, kind,
                       scale, fit, thresholds, no_mask, csv_path, json_path, plot, figures):
     """EPE and > t px error rates of monocular disparity (one global optimal scale per method by default)."""
-    from ..eval import runner  # noqa: PLC0415
+    from ..eval import disparity  # noqa: PLC0415
 
     if not predictions and not pipelines:
         raise click.UsageError("give --predictions DIR and/or --pipeline NAME")
 
-    def work():
-        samples = _open(dataset, dataset_format)
-        sources = [(label, str(path), kind, lambda p=path: runner.disparity_folder_predictor(p, kind=kind))
-                   for label, path in zip(_labels(predictions), predictions, strict=True)]
-        sources += [(label, label, "model", lambda b=build: runner.depth_source_predictor(b()))
-                    for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
-        several = len(sources) > 1
-        results = []
-        for label, origin, what, build in sources:
-            result = runner.evaluate_disparity(samples, build(), scale=scale, fit=fit, thresholds=thresholds,
-                                               use_mask=not no_mask, limit=limit,
-                                               figures_dir=_figures_for(figures, label, several))
-            result.settings.update(predictions=origin, kind=what)
-            results.append((label, result))
-        keys = ("epe", *(f"bad_{t:g}" for t in thresholds))
-        _finish("disparity", samples, results, csv_path, json_path, plot, keys)
+    def sources():
+        found = [(label, {"predictions": str(path), "kind": kind},
+                  lambda p=path: disparity.disparity_folder_predictor(p, kind=kind))
+                 for label, path in zip(_labels(predictions), predictions, strict=True)]
+        return found + [(label, {"predictions": label, "kind": "model"},
+                         lambda b=build: disparity.depth_source_predictor(b()))
+                        for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
 
-    _run(work)
+    def evaluate(samples, predict, figures_dir):
+        return disparity.evaluate_disparity(samples, predict, scale=scale, fit=fit, thresholds=thresholds,
+                                            use_mask=not no_mask, limit=limit, figures_dir=figures_dir)
+
+    keys = ("epe", *(f"bad_{t:g}" for t in thresholds))
+    _run_methods("disparity", dataset, dataset_format, sources, evaluate, keys, (csv_path, json_path, plot, figures))
 
 
 @eval_group.command("structure")
@@ -292,31 +306,27 @@ def structure_command(dataset, dataset_format, limit, tokens, pipelines, weights
     With --pipeline the tokens are the model's merged-encoder patch tokens (final DINO block through its final
     norm) of each left view.
     """
-    from ..eval import runner  # noqa: PLC0415
+    from ..eval import structure  # noqa: PLC0415
 
     if tokens is None and not pipelines:
         raise click.UsageError("give --tokens DIR and/or --pipeline NAME")
 
-    def work():
-        samples = _open(dataset, dataset_format)
-        sources = []
+    def sources():
+        found = []
         if tokens is not None:
-            sources.append((tokens.name, str(tokens),
-                            lambda: runner.token_folder_loader(tokens, channels_first=channels_first)))
-        sources += [(label, label, lambda b=build: runner.model_token_loader(b()))
-                    for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
-        several = len(sources) > 1
-        results = []
-        for label, origin, build in sources:
-            result = runner.evaluate_structure(samples, build(), compare_at=compare_at, sign_invariant=sign_invariant,
-                                               radius=radius, percentile=percentile, limit=limit,
-                                               figures_dir=_figures_for(figures, label, several))
-            result.settings.update(tokens=origin)
-            results.append((label, result))
-        _finish("structure", samples, results, csv_path, json_path, plot,
-                ("pca_ssim", "boundary_precision", "boundary_recall", "boundary_f", "boundary_f_chance"))
+            found.append((tokens.name, {"tokens": str(tokens)},
+                          lambda: structure.token_folder_loader(tokens, channels_first=channels_first)))
+        return found + [(label, {"tokens": label}, lambda b=build: structure.model_token_loader(b()))
+                        for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
 
-    _run(work)
+    def evaluate(samples, load_tokens, figures_dir):
+        return structure.evaluate_structure(samples, load_tokens, compare_at=compare_at, sign_invariant=sign_invariant,
+                                            radius=radius, percentile=percentile, limit=limit,
+                                            figures_dir=figures_dir)
+
+    _run_methods("structure", dataset, dataset_format, sources, evaluate,
+                 ("pca_ssim", "boundary_precision", "boundary_recall", "boundary_f", "boundary_f_chance"),
+                 (csv_path, json_path, plot, figures))
 
 
 @eval_group.command("fov")
@@ -333,29 +343,26 @@ def fov_command(dataset, dataset_format, limit, points, fov_json, pipelines, wei
 
     With --pipeline the FoV is the model's own camera (the VGGT camera head of the spec, or its fixed FoV).
     """
-    from ..eval import runner  # noqa: PLC0415
+    from ..eval import fov  # noqa: PLC0415
 
     if points is None and fov_json is None and not pipelines:
         raise click.UsageError("give --points DIR, --fov-json FILE and/or --pipeline NAME")
     if figures is not None:
         raise click.UsageError("--figures is not available for `eval fov` (there is no per-sample image)")
 
-    def work():
-        samples = _open(dataset, dataset_format)
-        sources = []
+    def sources():
+        found = []
         if points is not None:
-            sources.append((points.name, lambda: runner.point_map_fov_predictor(points)))
+            found.append((points.name, lambda: fov.point_map_fov_predictor(points)))
         if fov_json is not None:
-            sources.append((fov_json.stem, lambda: runner.fov_json_predictor(fov_json)))
-        sources += [(label, lambda b=build: runner.model_fov_predictor(b()))
-                    for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
-        results = []
-        for label, build in sources:
-            result = runner.evaluate_fov(samples, build(), limit=limit)
-            result.settings.update(predictions=label)
-            results.append((label, result))
-        _finish("fov", samples, results, csv_path, json_path, plot,
-                ("fov_x_error_median_deg", "fov_x_error_mean_deg", "fov_y_error_median_deg",
-                 "fov_y_error_mean_deg"))
+            found.append((fov_json.stem, lambda: fov.fov_json_predictor(fov_json)))
+        found += [(label, lambda b=build: fov.model_fov_predictor(b()))
+                  for label, build in _model_sources(pipelines, weights_dir, num_tokens, device)]
+        return [(label, {"predictions": label}, build) for label, build in found]
 
-    _run(work)
+    def evaluate(samples, predict_fov_deg, _figures_dir):
+        return fov.evaluate_fov(samples, predict_fov_deg, limit=limit)
+
+    _run_methods("fov", dataset, dataset_format, sources, evaluate,
+                 ("fov_x_error_median_deg", "fov_x_error_mean_deg", "fov_y_error_median_deg", "fov_y_error_mean_deg"),
+                 (csv_path, json_path, plot, None))
