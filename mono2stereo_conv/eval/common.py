@@ -1,4 +1,4 @@
-"""What the evaluations share: the result record, the per-sample loop's limit, and where prediction files are found.
+"""What the evaluations share: the result record, the per-sample loop, and where prediction files are found.
 
 Prediction files are looked up as ``PRED_DIR/<sample name>.<ext>`` (a name may contain ``/``, e.g. the
 Mono2Stereo groups, which then are sub-folders of PRED_DIR).
@@ -48,6 +48,14 @@ def limited_samples(samples: Iterable[StereoSample], limit: int | None) -> Itera
 def figure_path(figures_dir: str | Path, name: str) -> Path:
     """Where a sample's figure goes: ``figures_dir/<sample name>.png``."""
     return Path(figures_dir) / f"{name}.png"
+
+
+def collect_rows(result: EvalResult, samples: Iterable[StereoSample], row_of: Callable[[StereoSample], dict],
+                 limit: int | None) -> EvalResult:
+    """The per-sample loop: ``result.rows`` gets ``row_of(sample)`` of each of the first ``limit`` samples."""
+    for sample in limited_samples(samples, limit):
+        result.rows.append(row_of(sample))
+    return result
 
 
 def existing_folder(folder: str | Path, what: str) -> Path:

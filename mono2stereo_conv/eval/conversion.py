@@ -15,7 +15,7 @@ from scipy import ndimage
 from ..errors import InputError
 from . import metrics as metric_fns
 from . import report
-from .common import EvalResult, Predictor, existing_folder, figure_path, find_sample_file, limited_samples
+from .common import EvalResult, Predictor, collect_rows, existing_folder, figure_path, find_sample_file
 from .datasets import IMAGE_EXTENSIONS, StereoSample, read_rgb
 from .disparity import depth_source_predictor
 
@@ -98,13 +98,11 @@ def evaluate_conversion(
         limit: evaluate the first ``limit`` samples only.
         figures_dir: when set, write ``<name>.png`` = left | predicted right | real right | |pred − real|.
     """
-    result = EvalResult(task="conversion", settings={"gray": gray})
-    for sample in limited_samples(samples, limit):
+    def row_of(sample: StereoSample) -> dict:
         if sample.right is None:
             raise InputError(f"sample {sample.name!r} has no real right view; conversion metrics need one")
         pred = predict(sample)
         values = metric_fns.conversion_metrics(pred, sample.right, sample.left, gray=gray)
-        result.rows.append({"name": sample.name, **values.as_dict()})
         if figures_dir is not None:
             report.side_by_side(
                 figure_path(figures_dir, sample.name),
@@ -115,7 +113,9 @@ def evaluate_conversion(
                     (f"|pred - real|  PSNR {values.psnr:.2f}", report.abs_difference_image(pred, sample.right)),
                 ],
             )
-    return result
+        return {"name": sample.name, **values.as_dict()}
+
+    return collect_rows(EvalResult(task="conversion", settings={"gray": gray}), samples, row_of, limit)
 
 
 

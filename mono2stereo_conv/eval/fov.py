@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .common import EvalResult, existing_folder, limited_samples, read_sample_npy
+from .common import EvalResult, collect_rows, existing_folder, read_sample_npy
 from .datasets import StereoSample
 
 
@@ -44,13 +44,14 @@ def evaluate_fov(samples: Iterable[StereoSample], predict_fov_deg: FovPredictor,
     """
     from ..geometry import fov_error  # noqa: PLC0415
 
-    result = EvalResult(task="fov")
-    for sample in limited_samples(samples, limit):
+    def row_of(sample: StereoSample) -> dict:
         pred_x, pred_y = (float(v) for v in predict_fov_deg(sample))
         gt_x, gt_y = gt_fov_deg(sample)
-        result.rows.append({"name": sample.name, "fov_x_pred_deg": pred_x, "fov_x_gt_deg": gt_x,
-                            "fov_x_error_deg": abs(pred_x - gt_x), "fov_y_pred_deg": pred_y, "fov_y_gt_deg": gt_y,
-                            "fov_y_error_deg": abs(pred_y - gt_y)})
+        return {"name": sample.name, "fov_x_pred_deg": pred_x, "fov_x_gt_deg": gt_x,
+                "fov_x_error_deg": abs(pred_x - gt_x), "fov_y_pred_deg": pred_y, "fov_y_gt_deg": gt_y,
+                "fov_y_error_deg": abs(pred_y - gt_y)}
+
+    result = collect_rows(EvalResult(task="fov"), samples, row_of, limit)
     if result.rows:
         for axis in ("x", "y"):
             summary = fov_error([r[f"fov_{axis}_pred_deg"] for r in result.rows],

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import InputError
 from . import report, structural
-from .common import EvalResult, Predictor, existing_folder, figure_path, limited_samples, read_sample_npy
+from .common import EvalResult, Predictor, collect_rows, existing_folder, figure_path, read_sample_npy
 from .datasets import StereoSample
 
 # A token map whose grid aspect ratio differs from the image's by more than this factor is rejected (it was most
@@ -76,7 +76,8 @@ def evaluate_structure(
             "compare_at": compare_at, "sign_invariant": sign_invariant, "radius": radius, "percentile": percentile
         },
     )
-    for sample in limited_samples(samples, limit):
+
+    def row_of(sample: StereoSample) -> dict:
         tokens = load_tokens(sample)
         row: dict = {"name": sample.name}
         pca = structural.pca_ssim(sample.left, tokens, compare_at=compare_at, sign_invariant=sign_invariant)
@@ -91,19 +92,24 @@ def evaluate_structure(
         else:
             row.update(boundary_precision=math.nan, boundary_recall=math.nan, boundary_f=math.nan,
                        boundary_f_chance=math.nan)
-        result.rows.append(row)
         if figures_dir is not None:
-            h, w = tokens.shape[:2]
-            size = (sample.left.shape[1], sample.left.shape[0])
-            pca_image = cv2.resize(structural.pca_rgb(tokens), size, interpolation=cv2.INTER_NEAREST)
-            panels = [("left", sample.left), ("token PCA", pca_image)]
-            boundary = structural.feature_boundaries(tokens, percentile=percentile)
-            panels.append(("feature boundaries", _mask_image(boundary, size)))
-            if sample.disparity is not None:
-                gt_boundary, _ = structural.disparity_boundaries(sample.disparity, (h, w), percentile=percentile)
-                panels.append(("GT disparity boundaries", _mask_image(gt_boundary, size)))
-            report.side_by_side(figure_path(figures_dir, sample.name), panels)
-    return result
+            _structure_figure(figures_dir, sample, tokens, percentile)
+        return row
+
+    return collect_rows(result, samples, row_of, limit)
+
+
+def _structure_figure(figures_dir, sample: StereoSample, tokens: np.ndarray, percentile: float) -> None:
+    h, w = tokens.shape[:2]
+    size = (sample.left.shape[1], sample.left.shape[0])
+    pca_image = cv2.resize(structural.pca_rgb(tokens), size, interpolation=cv2.INTER_NEAREST)
+    panels = [("left", sample.left), ("token PCA", pca_image)]
+    boundary = structural.feature_boundaries(tokens, percentile=percentile)
+    panels.append(("feature boundaries", _mask_image(boundary, size)))
+    if sample.disparity is not None:
+        gt_boundary, _ = structural.disparity_boundaries(sample.disparity, (h, w), percentile=percentile)
+        panels.append(("GT disparity boundaries", _mask_image(gt_boundary, size)))
+    report.side_by_side(figure_path(figures_dir, sample.name), panels)
 
 
 def _mask_image(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
