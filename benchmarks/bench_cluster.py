@@ -257,7 +257,7 @@ def main() -> None:
     single = min(singles)
     print(json.dumps({
         "frames": args.frames, "size": "1920x1080 -> 3840x1080 sbs-full", "cores": os.cpu_count(),
-        "units": len(plan["units"]), "shot_starts": sorted({u["shot_start"] for u in plan["units"]}),
+        "units": len(plan.units), "shot_starts": sorted({u.shot_start for u in plan.units}),
         "single_process_s": round(single, 2), "single_runs_s": [round(x, 2) for x in singles], "single_fps": round(args.frames / single, 2),
         "cluster_1_worker_s": round(one, 2), "cluster_2_workers_s": round(two, 2),
         "speedup_2_over_1": round(one / two, 2), "speedup_2_over_single": round(single / two, 2),

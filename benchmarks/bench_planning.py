@@ -52,7 +52,7 @@ def main() -> None:
     print(json.dumps({"frames": args.frames, "size": "1920x1080", "cores": os.cpu_count(), "parts": len(ranges),
                       "one_pass_s": round(one_s, 2), "in_parts_s": round(parts_s, 2),
                       "speedup": round(one_s / parts_s, 2), "same_plan": joined == one,
-                      "units": len(one["units"])}, indent=1))
+                      "units": len(one.units)}, indent=1))
 
 
 if __name__ == "__main__":

@@ -271,7 +271,7 @@ def test_the_planning_pass_in_parts_equals_one_pass(kind, corpus):
         ranges = scan_ranges(reader.info, 3)
     assert len(ranges) == 3
     parts = [plan_part(str(src), cfg, start, end) for start, end in ranges]
-    assert all(part["pts"] for part in parts)  # every range holds frames
+    assert all(part.pts for part in parts)  # every range holds frames
     assert join_plan(parts, cfg, 6) == one
 
 
@@ -300,14 +300,38 @@ def test_the_planning_pass_is_split_only_over_nodes(corpus, monkeypatch):
     """On one machine the decoder's threads already use every core: one pass. Over nodes: one range per node,
     at most one per ``PLAN_PART_FRAMES`` frames; an image sequence is never split."""
     from mono2stereo_conv.cluster import driver as driver_module
+    from mono2stereo_conv.cluster import planning
 
     src = corpus.path("h264_mkv")
     cfg = lossless_config(src)
-    monkeypatch.setattr(driver_module, "PLAN_PART_FRAMES", 5)
-    assert len(driver_module.plan_ranges(src, cfg, None, nodes=1)) == 1
-    assert len(driver_module.plan_ranges(src, cfg, None, nodes=3)) == 3
+    monkeypatch.setattr(planning, "PLAN_PART_FRAMES", 5)
+    assert len(planning.plan_ranges(src, cfg, None, nodes=1)) == 1
+    assert len(planning.plan_ranges(src, cfg, None, nodes=3)) == 3
     with open_input(src) as reader:
         frames = reader.info.frame_count
-    assert len(driver_module.plan_ranges(src, cfg, None, nodes=1000)) == -(-frames // 5)
-    assert len(driver_module.plan_ranges(src, cfg, 2, nodes=1)) == 2  # asked for explicitly
+    assert len(planning.plan_ranges(src, cfg, None, nodes=1000)) == -(-frames // 5)
+    assert len(planning.plan_ranges(src, cfg, 2, nodes=1)) == 2  # asked for explicitly
     assert driver_module._node_count(FakeRay()) == 1
+
+
+def test_a_saved_plan_reads_back_and_a_stale_one_is_planned_again(tmp_path):
+    """``plan.json`` is the plan's JSON form with its version; --resume reads back exactly that plan, and gets
+    None (plan again) for a missing, unreadable, other-version or other-``unit_frames`` file."""
+    from mono2stereo_conv.cluster.planning import PLAN_VERSION, FilePlan, plan_file, save_plan, saved_plan
+
+    src, depth = shots_clip(tmp_path / "film", 14, (6,), audio=False)
+    plan = plan_file(str(src), lossless_config(depth), 6)
+    assert isinstance(plan, FilePlan) and plan.total == 14 and [u.first for u in plan.units] == [0, 6]
+    folder = tmp_path / "work"
+    folder.mkdir()
+    assert saved_plan(folder, 6) is None  # nothing saved
+    save_plan(folder, plan)
+    data = json.loads((folder / "plan.json").read_text())
+    assert data["version"] == PLAN_VERSION and data["units"][1]["first"] == 6 and data["total"] == 14
+    assert saved_plan(folder, 6) == plan and FilePlan.from_dict(data) == plan
+    assert saved_plan(folder, 7) is None  # planned for other units
+    (folder / "plan.json").write_text(json.dumps({**data, "version": PLAN_VERSION - 1}))
+    assert saved_plan(folder, 6) is None
+    for broken in ("{", "[]", json.dumps({k: v for k, v in data.items() if k != "units"})):
+        (folder / "plan.json").write_text(broken)
+        assert saved_plan(folder, 6) is None

@@ -3,8 +3,8 @@
 The work runs on a pool of :class:`~.worker.UnitWorker` Ray actors, one per GPU (or CPU slot without a model),
 each loading the models once for the whole job and handed one piece of work at a time (:class:`WorkerPool`; a
 killed worker is restarted by Ray and its piece retried). Per file: a decode-only planning pass
-(:func:`plan_part`, in ``plan_parts`` time ranges decoded in parallel and joined by :func:`join_plan`; one pass,
-:func:`plan_file`, when they do not join), one piece per unit (:func:`~.worker.convert_unit`), and the final join
+(:mod:`.planning`: in ``plan_parts`` time ranges decoded in parallel and joined, or in one pass when they do not
+join), one piece per unit (:func:`~.worker.convert_unit`), and the final join
 (:func:`~mono2stereo_conv.io.join.join_segments` over every unit's segments, in order). The driver only
 submits, waits and bookkeeps; the work folder beside each output (``Manifest.open``) holds ``plan.json``, the
 unit entries and the segments, on storage every node sees. A re-run with ``resume`` reuses the plan and every
@@ -14,7 +14,6 @@ finished unit.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import time
@@ -25,75 +24,20 @@ from pathlib import Path
 
 from ..batch import output_done
 from ..config import ConvertConfig
-from ..engine import FileReport, completeness_of, output_plan_for, validate_paths, write_output
+from ..engine import FileReport, output_plan_for, validate_paths, write_output
 from ..errors import ConfigError, InputError, M2SError
 from ..manifest import Manifest
-from ..util import replace_durably
-from .units import Unit, scan, scan_ranges, units_of_scan
+from .planning import FilePlan, PlanPart, join_plan, plan_file, plan_part, plan_ranges, save_plan, saved_plan
+from .units import Unit
 from .worker import UnitResult, UnitWorker, convert_unit, export_depth_file, read_entry, segment_paths
 
 log = logging.getLogger(__name__)
-PLAN_VERSION = 2
 DEFAULT_UNIT_FRAMES = 1200
-PLAN_PART_FRAMES = 3000  # the planning pass is cut into time ranges of about this many frames
 POLL_SECONDS = 0.5
 TASK_RETRIES = 3  # a piece of work whose worker died is retried this often (on the restarted worker)
 
 
 # -- what the workers run ------------------------------------------------------------------------------------
-def plan_part(src: str, cfg: ConvertConfig, start_pts: int | None, end_pts: int | None) -> dict:
-    """The planning pass over the frames with ``start_pts <= pts < end_pts`` (None: from the first frame / to the
-    last): cut-probe histograms, pts, decode errors and lost frames, and the source's info. The reader's exact seek
-    presents the frames from ``start_pts`` on as the uninterrupted decode does, so the parts join frame for frame."""
-    from ..io.reader import VideoReader, open_input
-
-    reader = open_input(src, deinterlace=cfg.input.deinterlace)
-    try:
-        histograms, pts = scan(reader.frames(start_pts=start_pts), end_pts)
-    finally:
-        reader.close()
-    return {"histograms": histograms, "pts": pts, "decode_errors": list(reader.decode_errors),
-            "lost": getattr(reader, "lost_frames", 0), "info": reader.info, "video": isinstance(reader, VideoReader)}
-
-
-def join_plan(parts: Sequence[dict], cfg: ConvertConfig, unit_frames: int) -> dict | None:
-    """The plan of a film from its planning parts in order (JSON-able: frame total, units, decode errors, status);
-    None when the parts do not join (a part repeats or skips past its successor's first frame)."""
-    for before, after in zip(parts[:-1], parts[1:], strict=True):
-        if before["pts"] and after["pts"] and not before["pts"][-1] < after["pts"][0]:
-            return None
-    histograms = [h for part in parts for h in part["histograms"]]
-    pts = [p for part in parts for p in part["pts"]]
-    info = parts[0]["info"]
-    total, units = units_of_scan(histograms, pts, cfg, unit_frames, fps=info.fps)
-    errors = [e for part in parts for e in part["decode_errors"]]
-    status, warnings, message = completeness_of(info, errors, sum(part["lost"] for part in parts), total)
-    return {"version": PLAN_VERSION, "unit_frames": unit_frames, "total": total,
-            "units": [u.to_dict() for u in units], "decode_errors": errors, "status": status,
-            "warnings": list(info.warnings) + warnings, "message": message, "video": parts[0]["video"]}
-
-
-def plan_file(src: str, cfg: ConvertConfig, unit_frames: int) -> dict:
-    """The planning pass of one input in one piece (see :func:`join_plan`)."""
-    return join_plan([plan_part(src, cfg, None, None)], cfg, unit_frames)
-
-
-def plan_ranges(src: Path, cfg: ConvertConfig, parts: int | None,
-                nodes: int) -> list[tuple[int | None, int | None]]:
-    """The pts ranges of the planning pass of ``src``: ``parts`` of them, or (None) one per ``PLAN_PART_FRAMES``
-    frames, at most one per node (on one machine the decoder's threads already use every core: the parts would
-    only add their seek margins); one for an image sequence or a source without a duration."""
-    from ..io.reader import VideoReader, open_input
-
-    with open_input(src, deinterlace=cfg.input.deinterlace) as reader:
-        if not isinstance(reader, VideoReader):
-            return [(None, None)]
-        info = reader.info
-    if parts is None:
-        parts = min(nodes, -(-(info.frame_count or 0) // PLAN_PART_FRAMES))
-    return scan_ranges(info, max(1, parts))
-
-
 def _run_unit(src: str, dst: str, cfg: ConvertConfig, unit: dict, work: str, state: dict | None,
               progress, key: str) -> dict:
     report = (lambda n: progress.report.remote(key, n)) if progress is not None else None
@@ -255,10 +199,10 @@ class _Job:
     report: FileReport
     cfg: ConvertConfig
     started: float = field(default_factory=time.perf_counter)
-    plan: dict | None = None
+    plan: FilePlan | None = None
     units: list[Unit] = field(default_factory=list)
     results: dict[int, UnitResult] = field(default_factory=dict)
-    parts: list[dict | None] = field(default_factory=list)  # the planning parts received so far
+    parts: list[PlanPart | None] = field(default_factory=list)  # the planning parts received so far
     reused: int = 0
     reseeded: int = 0
     verified: int = 0
@@ -384,24 +328,17 @@ class ClusterDriver:
         else:
             self._planned(job, plan, fresh=True)
 
-    def _saved_plan(self, job: _Job) -> dict | None:
-        try:
-            plan = json.loads((job.work / "plan.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return None
-        ok = plan.get("version") == PLAN_VERSION and plan.get("unit_frames") == self.unit_frames
-        return plan if ok else None
+    def _saved_plan(self, job: _Job) -> FilePlan | None:
+        return saved_plan(job.work, self.unit_frames)
 
-    def _planned(self, job: _Job, plan: dict, *, fresh: bool) -> None:
+    def _planned(self, job: _Job, plan: FilePlan, *, fresh: bool) -> None:
         if fresh:
-            tmp = job.work / "plan.json.tmp"
-            tmp.write_text(json.dumps(plan), encoding="utf-8")
-            replace_durably(tmp, job.work / "plan.json")
-        if plan["total"] == 0:
-            errors = plan["decode_errors"]
+            save_plan(job.work, plan)
+        if plan.total == 0:
+            errors = plan.decode_errors
             raise InputError(f"{job.src}: no frame could be decoded" + (f" ({errors[0]})" if errors else ""))
-        job.plan, job.units = plan, [Unit(**u) for u in plan["units"]]
-        self._frames_total += plan["total"]
+        job.plan, job.units = plan, list(plan.units)
+        self._frames_total += plan.total
         for unit in job.units:
             entry = read_entry(job.work, unit)
             if entry is not None:
@@ -433,7 +370,7 @@ class ClusterDriver:
                     return
             job.verified += 1
         paths = [str(p) for n in range(len(job.units)) for p in segment_paths(job.work, job.results[n])]
-        self._submit(_join, (paths, str(job.src), str(job.dst), job.cfg, job.plan["status"] == "partial"),
+        self._submit(_join, (paths, str(job.src), str(job.dst), job.cfg, job.plan.status == "partial"),
                      job, "join")
 
     # -- events ------------------------------------------------------------------------------------------
@@ -474,9 +411,9 @@ class ClusterDriver:
 
     def _finish(self, job: _Job, warnings: list[str]) -> None:
         report, plan = job.report, job.plan
-        report.frames, report.seconds = plan["total"], time.perf_counter() - job.started
-        report.status, report.warnings = plan["status"], list(plan["warnings"]) + list(warnings)
-        notes = [plan["message"]] if plan["message"] else []
+        report.frames, report.seconds = plan.total, time.perf_counter() - job.started
+        report.status, report.warnings = plan.status, list(plan.warnings) + list(warnings)
+        notes = [plan.message] if plan.message else []
         if job.reused:
             notes.append(f"{job.reused} of {len(job.units)} units reused")
         if job.reseeded:
