@@ -10,13 +10,17 @@ over whole rows (a maximum is exact, so both find the same pixels).
 Proof of equality: ``tests/test_fill_copy.py`` asserts every output pixel equal to the reference (synthetic scenes,
 real pictures, Middlebury motorcycle, uint8 and uint16, every optional input and option set). A change to the fill
 is made in the reference and copied here in the same commit; the test fails until both agree. Shared by both: the
-constants, :func:`check_options` and the last ``cv2.inpaint`` step (:func:`inpaint_remainder`).
+constants, the per-run record :class:`HoleRuns`, :func:`check_options` and the last ``cv2.inpaint`` step
+(:func:`inpaint_remainder`).
 
 Views are uint8 or uint16 RGB (high bit depth: 0..65535); the fill keeps the dtype and rounds to it. The cost grows
 with the hole area, not the frame.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -154,7 +158,27 @@ def _occluders(holes: np.ndarray, warped_disparity: np.ndarray, rows: np.ndarray
     return occluder
 
 
-def _classify_runs(holes: np.ndarray, warped_disparity: np.ndarray, same_surface_px: float) -> dict[str, np.ndarray]:
+@dataclass(frozen=True)
+class HoleRuns:
+    """The hole runs of a frame, one entry per run in each array (numpy arrays here, torch tensors on the torch
+    path): ``rows``, ``start``, ``end`` (exclusive), the columns of the ``left`` and ``right`` sides (clipped into
+    the frame), ``both`` (a valid pixel on either side), the far side's edge column ``far_col`` (-1: neither side)
+    and its direction ``step`` (-1 / +1 away from the hole), ``far_weight`` and ``occluder`` (see
+    :func:`_classify_runs`)."""
+
+    rows: Any
+    start: Any
+    end: Any
+    left: Any
+    right: Any
+    both: Any
+    far_col: Any
+    step: Any
+    far_weight: Any
+    occluder: Any
+
+
+def _classify_runs(holes: np.ndarray, warped_disparity: np.ndarray, same_surface_px: float) -> HoleRuns:
     """Per hole run: row, start, end (exclusive), the far side's edge column and direction (-1 / +1 away from the
     hole; column -1 when neither side qualifies), ``far_weight`` in [0, 1]: how much of the far-side colour the run
     takes instead of the blend of both sides (``both``: the run has a valid pixel on either side), and
@@ -183,9 +207,9 @@ def _classify_runs(holes: np.ndarray, warped_disparity: np.ndarray, same_surface
     far_weight = np.where(both, ramp, np.where(have_left | have_right, 1.0, 0.0)).astype(np.float32)
     take_left = (have_left & ~have_right) | (both & (left_disparity < right_disparity))
     take_right = (have_right & ~have_left) | (both & (right_disparity <= left_disparity))
-    return {"rows": rows, "start": start, "end": end, "left": left_safe, "right": right_safe, "both": both,
-            "far_col": np.where(take_left, left_safe, np.where(take_right, right_safe, -1)),
-            "step": np.where(take_left, -1, 1), "far_weight": far_weight, "occluder": occluder}
+    return HoleRuns(rows=rows, start=start, end=end, left=left_safe, right=right_safe, both=both,
+                    far_col=np.where(take_left, left_safe, np.where(take_right, right_safe, -1)),
+                    step=np.where(take_left, -1, 1), far_weight=far_weight, occluder=occluder)
 
 
 def _far_side_colours(image: np.ndarray, holes: np.ndarray, warped_disparity: np.ndarray, rows: np.ndarray,
@@ -288,37 +312,37 @@ def _fill_runs(image: np.ndarray, holes: np.ndarray, warped_disparity: np.ndarra
     the (row, column) pairs of hole pixels no row could fill (stacked, (2, M))."""
     width = holes.shape[1]
     runs = _classify_runs(holes, warped_disparity, same_surface_px)
-    run_of, xs = _run_pixels(runs["start"], runs["end"])
-    ys = runs["rows"][run_of]
-    weight = runs["far_weight"]
+    run_of, xs = _run_pixels(runs.start, runs.end)
+    ys = runs.rows[run_of]
+    weight = runs.far_weight
     far = weight > 0
     run_colour = np.zeros((len(weight), 3), dtype=np.float32)
     if far.any():
-        run_colour[far] = _far_side_colours(image, holes, warped_disparity, runs["rows"][far], runs["far_col"][far],
-                                            runs["step"][far], margin, window, left)
+        run_colour[far] = _far_side_colours(image, holes, warped_disparity, runs.rows[far], runs.far_col[far],
+                                            runs.step[far], margin, window, left)
     if disparity is not None:  # a disocclusion behind a nearer left side: the background past its silhouette
-        rows, occluder = runs["rows"], runs["occluder"]
-        behind = np.flatnonzero(far & runs["both"]
-                                & (warped_disparity[rows, occluder] > warped_disparity[rows, runs["right"]]))
+        rows, occluder = runs.rows, runs.occluder
+        behind = np.flatnonzero(far & runs.both
+                                & (warped_disparity[rows, occluder] > warped_disparity[rows, runs.right]))
         if len(behind):
             colour, found = _colours_behind(left, disparity, warped_disparity, rows[behind], occluder[behind],
                                             margin, window)
             run_colour[behind[found]] = colour[found]
     pixel_weight = weight[run_of][:, None]
     colours = run_colour[run_of] * pixel_weight
-    blend = runs["both"][run_of] & (pixel_weight[:, 0] < 1)
+    blend = runs.both[run_of] & (pixel_weight[:, 0] < 1)
     if blend.any():  # the linear blend of the two sides, for the share the far side does not take
         r = run_of[blend]
-        left, right = runs["left"][r], runs["right"][r]
+        left, right = runs.left[r], runs.right[r]
         u = ((xs[blend] - left) / (right - left).astype(np.float32))[:, None]
         linear = image[ys[blend], left] * (1.0 - u) + image[ys[blend], right] * u
         colours[blend] += linear * (1.0 - pixel_weight[blend])
-    filled = (weight > 0)[run_of] | runs["both"][run_of]
+    filled = (weight > 0)[run_of] | runs.both[run_of]
     extra_y, extra_x, extra_c = [], [], []
-    eroded = np.flatnonzero(runs["both"] & far)
+    eroded = np.flatnonzero(runs.both & far)
     for k in range(erosion):  # background pixels beside the disocclusion take the run's colour
-        col = runs["far_col"][eroded] + runs["step"][eroded] * k
-        row = runs["rows"][eroded]
+        col = runs.far_col[eroded] + runs.step[eroded] * k
+        row = runs.rows[eroded]
         keep = (col >= 0) & (col < width)
         keep[keep] &= ~holes[row[keep], col[keep]]
         eroded, col, row = eroded[keep], col[keep], row[keep]

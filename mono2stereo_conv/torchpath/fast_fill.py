@@ -55,6 +55,7 @@ from ..synthesis.fill import (
     DEFAULT_VERTICAL_SMOOTH,
     DEFAULT_WINDOW,
     BEHIND_SEARCH_PX,
+    HoleRuns,
     JOIN_PX,
     LAYERED_PX,
     LEAK_PX,
@@ -124,7 +125,7 @@ def _layered(holes: torch.Tensor, warped_disparity: torch.Tensor) -> torch.Tenso
 
 
 def _classify_runs(holes: torch.Tensor, warped_disparity: torch.Tensor,
-                   same_surface_px: float) -> dict[str, torch.Tensor]:
+                   same_surface_px: float) -> HoleRuns:
     """Per hole run of (R, W) rows: row, start, end, both sides' columns, far side, ramp weight and occluder
     (see ``synthesis.fill._classify_runs``)."""
     width = holes.shape[1]
@@ -150,8 +151,8 @@ def _classify_runs(holes: torch.Tensor, warped_disparity: torch.Tensor,
     take_right = (have_right & ~have_left) | (both & (right_disparity <= left_disparity))
     far_col = torch.where(take_left, left_safe, torch.where(take_right, right_safe, torch.full_like(left_safe, -1)))
     step = torch.where(take_left, -1, 1)
-    return {"rows": rows, "start": start, "end": end, "left": left_safe, "right": right_safe, "both": both,
-            "far_col": far_col, "step": step, "far_weight": far_weight, "occluder": occluder}
+    return HoleRuns(rows=rows, start=start, end=end, left=left_safe, right=right_safe, both=both, far_col=far_col,
+                    step=step, far_weight=far_weight, occluder=occluder)
 
 
 def _median_known(values: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
@@ -251,7 +252,7 @@ def _blend_sides(image: torch.Tensor, runs: dict[str, torch.Tensor], r: torch.Te
     """``colours`` (float32) plus the linear blend of both sides for the share (1 - weight) the far side leaves,
     computed in float64 and rounded to float32 once, as numpy's ``+=`` does."""
     wide = _wide(image.device)
-    left, right = runs["left"][r], runs["right"][r]
+    left, right = runs.left[r], runs.right[r]
     u = ((xs - left).to(wide) / (right - left).to(torch.float32).to(wide))[:, None]
     linear = image[ys, left].to(wide) * (1.0 - u) + image[ys, right].to(wide) * u
     return (colours.to(wide) + linear * (1.0 - pixel_weight).to(wide)).to(torch.float32)
@@ -262,12 +263,12 @@ def _erosion_rim(image: torch.Tensor, holes: torch.Tensor, runs: dict[str, torch
     """Background pixels beside each disocclusion (``erosion`` deep, stopping at a hole or the border) and their
     colours: the run's colour in the share of its ramp weight."""
     width = holes.shape[1]
-    weight = runs["far_weight"]
-    eroded = torch.nonzero(runs["both"] & (weight > 0)).squeeze(1)
+    weight = runs.far_weight
+    eroded = torch.nonzero(runs.both & (weight > 0)).squeeze(1)
     extra_y, extra_x, extra_c = [], [], []
     for k in range(erosion):
-        col = runs["far_col"][eroded] + runs["step"][eroded] * k
-        row = runs["rows"][eroded]
+        col = runs.far_col[eroded] + runs.step[eroded] * k
+        row = runs.rows[eroded]
         keep = (col >= 0) & (col < width)
         keep &= ~holes[row, col.clamp(0, width - 1)]
         eroded, col, row = eroded[keep], col[keep], row[keep]
@@ -284,29 +285,29 @@ def _fill_runs(image: torch.Tensor, holes: torch.Tensor, warped_disparity: torch
     """Row-wise fill of every hole run of (R, W) rows. Returns per filled pixel ``ys``, ``xs``, ``colours`` (K, 3)
     float32, and the rows and columns of the hole pixels no row could fill (see ``synthesis.fill._fill_runs``)."""
     runs = _classify_runs(holes, warped_disparity, same_surface_px)
-    run_of, xs = _run_pixels(runs["start"], runs["end"])
-    ys = runs["rows"][run_of]
-    weight = runs["far_weight"]
+    run_of, xs = _run_pixels(runs.start, runs.end)
+    ys = runs.rows[run_of]
+    weight = runs.far_weight
     far = weight > 0
     run_colour = torch.zeros((len(weight), 3), dtype=torch.float32, device=image.device)
     if bool(far.any()):
-        run_colour[far] = _far_side_colours(image, holes, warped_disparity, runs["rows"][far], runs["far_col"][far],
-                                            runs["step"][far], margin, window, left)
+        run_colour[far] = _far_side_colours(image, holes, warped_disparity, runs.rows[far], runs.far_col[far],
+                                            runs.step[far], margin, window, left)
     if disparity is not None:  # a disocclusion behind a nearer left side: the background past its silhouette
-        rows, occluder = runs["rows"], runs["occluder"]
-        behind = torch.nonzero(far & runs["both"]
-                               & (warped_disparity[rows, occluder] > warped_disparity[rows, runs["right"]])).squeeze(1)
+        rows, occluder = runs.rows, runs.occluder
+        behind = torch.nonzero(far & runs.both
+                               & (warped_disparity[rows, occluder] > warped_disparity[rows, runs.right])).squeeze(1)
         if len(behind):
             colour, found = _colours_behind(left, disparity, warped_disparity, rows[behind], occluder[behind],
                                             margin, window)
             run_colour[behind[found]] = colour[found]
     pixel_weight = weight[run_of][:, None]
     colours = run_colour[run_of] * pixel_weight
-    blend = runs["both"][run_of] & (pixel_weight[:, 0] < 1)
+    blend = runs.both[run_of] & (pixel_weight[:, 0] < 1)
     if bool(blend.any()):
         colours[blend] = _blend_sides(image, runs, run_of[blend], ys[blend], xs[blend], pixel_weight[blend],
                                       colours[blend])
-    filled = far[run_of] | runs["both"][run_of]
+    filled = far[run_of] | runs.both[run_of]
     extra_y, extra_x, extra_c = _erosion_rim(image, holes, runs, run_colour, erosion)
     ys_all = torch.cat([ys[filled], *extra_y])
     xs_all = torch.cat([xs[filled], *extra_x])
