@@ -18,7 +18,7 @@ import numpy as np
 from .backend import Backend, choose_backend
 from .config import ConvertConfig, build_config
 from .depth.base import DepthSource
-from .io.reader import Frame, SourceInfo
+from .io.types import Frame, SourceInfo
 from .io.segments import EncodeSettings
 from .layouts import Layout
 from .layouts import get as get_layout

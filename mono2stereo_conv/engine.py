@@ -33,12 +33,13 @@ from .encoders import get as get_encoder
 from .errors import InputError, M2SError, OutputError
 from .io.containers import container_format
 from .io.join import join_segments
-from .io.reader import Frame, ImageReader, VideoReader, open_input
+from .io.reader import open_input
+from .io.types import Frame, Reader
 from .io.segments import SegmentWriter
 from .io.source_meta import probe
 from .io.spherical import tag_first_segment
 from .manifest import Manifest, work_dir_for
-from .planner import IMAGE_TIME_BASE, OutputPlan, output_paths, plan_output
+from .planner import OutputPlan, output_paths, plan_output
 from .subtitles.tracks import join_plan, make_probe
 from .util import background
 
@@ -203,22 +204,22 @@ def describe_failure(exc: BaseException) -> str:
     return f"{prefix}{text} ({type(exc).__name__})"
 
 
-def output_plan_for(reader, dst: Path, cfg: ConvertConfig, converter: StereoConverter) -> OutputPlan:
+def output_plan_for(reader: Reader, dst: Path, cfg: ConvertConfig, converter: StereoConverter) -> OutputPlan:
     """The output plan of one opened input: the same for a single process and for a cluster's workers."""
-    meta = probe(reader.info.path) if isinstance(reader, VideoReader) else None
+    meta = probe(reader.info.path) if reader.is_video else None
     plan = plan_output(reader.info, dst, cfg, meta)
     settings, warning = converter.encode_settings(plan.encode)
     return dataclasses.replace(plan, encode=settings, warnings=[*plan.warnings, *([warning] if warning else [])])
 
 
-def completeness(reader, total: int) -> tuple[str, list[str], str]:
+def completeness(reader: Reader, total: int) -> tuple[str, list[str], str]:
     """(status, warnings, message) of a decode that produced ``total`` frames.
 
     PARTIAL means frames were lost: a decode error, or fewer frames than the container states exactly (the
     reader's judgement: an AVI index or a duration x rate estimate is off by frames on real files and is never
     used).
     """
-    return completeness_of(reader.info, reader.decode_errors, getattr(reader, "lost_frames", 0), total)
+    return completeness_of(reader.info, reader.decode_errors, reader.lost_frames, total)
 
 
 def completeness_of(info, decode_errors: list[str], lost_frames: int, total: int) -> tuple[str, list[str], str]:
@@ -236,7 +237,7 @@ def completeness_of(info, decode_errors: list[str], lost_frames: int, total: int
                                  f"decode ({(errors or warnings[-1:])[0]})")
 
 
-def high_bit_depth(reader, plan: OutputPlan, converter: StereoConverter) -> tuple[bool, str | None]:
+def high_bit_depth(reader: Reader, plan: OutputPlan, converter: StereoConverter) -> tuple[bool, str | None]:
     """Whether the frames stay uint16 (0..65535) from the decoder to the encoder, and a warning when a deep
     source into a deep output is converted at 8 bits instead.
 
@@ -245,7 +246,7 @@ def high_bit_depth(reader, plan: OutputPlan, converter: StereoConverter) -> tupl
     bits. The torch path and the diffusion filler work on 8-bit frames only.
     """
     deep_output = any(bits in plan.encode.pix_fmt for bits in ("10", "12", "16"))
-    if not deep_output or not isinstance(reader, VideoReader) or reader.info.bit_depth <= 8:
+    if not deep_output or not reader.is_video or reader.info.bit_depth <= 8:
         return False, None
     why = converter.eight_bit_reason()
     if why is None:
@@ -295,19 +296,16 @@ class _Conversion:
         report.status, warnings, report.message = completeness(reader, total)
         report.warnings = (list(reader.info.warnings) + list(plan.warnings) + warnings + self.converter.notices()
                            + ([manifest.notice] if manifest.notice else []))
-        source = str(self.src) if isinstance(reader, VideoReader) else None
+        source = str(self.src) if reader.is_video else None
         report.warnings += write_output(manifest.segment_paths(), source, plan, self.cfg,
                                         partial=report.status == "partial")
         if not keep_work:
             manifest.remove()
 
-    def _frames(self, reader, start: int, start_pts: int | None) -> Iterator[Frame]:
-        if isinstance(reader, ImageReader):
-            for f in reader.frames(start_index=start):
-                f.pts, f.time_base = f.index, IMAGE_TIME_BASE
-                yield f
-        else:
-            yield from reader.frames(start_pts=start_pts, start_index=start, high_bit_depth=self.deep)
+    def _frames(self, reader: Reader, start: int, start_pts: int | None) -> Iterator[Frame]:
+        if not reader.is_video:  # images: decoded from ``start`` on (no seek), stamped by the reader
+            return reader.frames(start_index=start)
+        return reader.frames(start_pts=start_pts, start_index=start, high_bit_depth=self.deep)
 
     def _encode(self, reader, plan: OutputPlan, manifest: Manifest) -> int:
         """Decode, convert, pack and encode every frame not yet in a finished segment (the frame ranges of
@@ -343,7 +341,7 @@ class _Conversion:
             written[:] = [f for f in written if f[0] >= last]
 
         writer = SegmentWriter(manifest.folder, plan.encode, out.segment_frames, manifest.next_number, finished)
-        probe = make_probe(str(self.src) if isinstance(reader, VideoReader) else None, self.cfg, plan.container)
+        probe = make_probe(str(self.src) if reader.is_video else None, self.cfg, plan.container)
 
         def produce():  # a worker thread: decode, depth, synthesis and packing overlap with the encoder
             for item in conv.process(frames, resume.state, emit_from=resume.emit_from):

@@ -33,9 +33,9 @@ from .io.images import (
     read_meta,
     write_images,
 )
-from .io.reader import IMAGE_EXTENSIONS, MIN_SIDE, Frame, SourceInfo, load_image
+from .io.reader import IMAGE_EXTENSIONS, MIN_SIDE, load_image
+from .io.types import IMAGE_TIME_BASE, Frame, SourceInfo
 from .layouts import get as get_layout
-from .planner import IMAGE_TIME_BASE
 
 PHOTO_EXTENSIONS = (*IMAGE_EXTENSIONS, ".mpo")  # inputs taken as photos (an .mpo is refused: already stereo)
 MPO_LAYOUTS = ("sbs-full", "two-stream")

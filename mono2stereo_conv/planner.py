@@ -10,13 +10,12 @@ from .config import ConvertConfig
 from .encoders import Encoder
 from .encoders import get as get_encoder
 from .io.containers import container_format, stereo_tag
-from .io.reader import SourceInfo
 from .io.segments import EncodeSettings, even_size
 from .io.source_meta import SourceMeta, output_colour
+from .io.types import IMAGE_TIME_BASE, SourceInfo
 from .layouts import Layout
 from .layouts import get as get_layout
 
-IMAGE_TIME_BASE = Fraction(1, 25)  # image sequences are encoded at 25 fps
 H264_MAX_MACROBLOCKS = 36864  # level 5.2: the largest picture (e.g. 4096x2304) most H.264 decoders take
 HEVC_MAX_LUMA_SAMPLES = 8_912_896  # HEVC level 5.x (4096x2176); larger pictures need level 6 (8K players)
 

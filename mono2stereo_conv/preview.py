@@ -22,7 +22,8 @@ import numpy as np
 
 from .config import ConvertConfig
 from .errors import InputError
-from .io.reader import Frame, ImageReader, open_input
+from .io.reader import open_input
+from .io.types import Frame, Reader
 
 
 @dataclass(frozen=True)
@@ -38,10 +39,10 @@ class PreviewFrame:
     subtitles: tuple = ()  # (plain text, box in the left eye, disparity px) of the subtitles shown at ``time``
 
 
-def _frames_at(reader, at: float, window: int) -> tuple[list[Frame], int]:
+def _frames_at(reader: Reader, at: float, window: int) -> tuple[list[Frame], int]:
     """The frame at ``at`` seconds and up to ``window - 1`` after it; returns (frames, display index of the first)."""
     info = reader.info
-    if isinstance(reader, ImageReader):
+    if not reader.is_video:
         if at:
             raise InputError(f"{info.path}: --at applies to videos (this input is an image)")
         return list(itertools.islice(reader.frames(), 1)), 0
@@ -76,7 +77,7 @@ def render_frame(src: str | Path, config: ConvertConfig, at: float = 0.0, *, con
     width = out.left.shape[1]
     stereo = config.stereo
     subtitles = ()
-    if not isinstance(reader, ImageReader) and config.subtitles.mode != "none":
+    if reader.is_video and config.subtitles.mode != "none":
         from .io.reader import open_container
         from .io.source_meta import timeline_start
         from .subtitles.tracks import shown_at

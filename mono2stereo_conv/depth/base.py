@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..io.reader import SourceInfo
+from ..io.types import SourceInfo
 
 
 @dataclass

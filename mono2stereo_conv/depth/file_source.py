@@ -25,7 +25,8 @@ import av
 import numpy as np
 
 from ..errors import InputError
-from ..io.reader import IMAGE_EXTENSIONS, SourceInfo, open_container
+from ..io.reader import IMAGE_EXTENSIONS, open_container
+from ..io.types import SourceInfo
 from .base import DepthSource, DisparityFrame
 
 ASPECT_TOLERANCE = 0.02  # relative; rounding of odd sizes (e.g. 854x480 for 16:9) stays inside it

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 
 from ..errors import WeightsError
 from ..devices import low_precision_dtype, resolve_device
-from ..io.reader import SourceInfo
+from ..io.types import SourceInfo
 from ..models.stereovggt import to_frame_grid
 from .base import DepthSource, DisparityFrame
 

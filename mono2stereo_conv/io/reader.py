@@ -26,7 +26,6 @@ import logging
 import struct
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 
@@ -35,6 +34,7 @@ import av.filter
 import numpy as np
 
 from ..errors import InputError
+from .types import IMAGE_TIME_BASE, Frame, Reader, SourceInfo
 
 log = logging.getLogger(__name__)
 
@@ -64,91 +64,6 @@ _FIELD_ORDER = {1: "progressive", 2: "tt", 3: "bb", 4: "tb", 5: "bt"}
 _SWS_MATRICES = {1, 4, 5, 6, 7, 9, 10}
 _MATRIX_BT709, _MATRIX_BT601 = 1, 5
 _RANGE_LIMITED, _RANGE_FULL = 1, 2
-
-
-@dataclass
-class Frame:
-    """One decoded frame.
-
-    Attributes:
-        rgb: (H, W, 3) uint8 RGB, upright (uint16 0..65535 for deep sources read with ``high_bit_depth``).
-        index: display index, 0-based.
-        pts: presentation timestamp in ``time_base`` units (None for images).
-        time_base: the stream's time base (None for images).
-    """
-
-    rgb: np.ndarray
-    index: int
-    pts: int | None = None
-    time_base: Fraction | None = None
-
-    @property
-    def time(self) -> float | None:
-        return None if self.exact_time is None else float(self.exact_time)
-
-    @property
-    def exact_time(self) -> Fraction | None:
-        """The presentation time in seconds, exactly (None without a pts)."""
-        return None if self.pts is None or self.time_base is None else self.pts * self.time_base
-
-
-@dataclass
-class SourceInfo:
-    """What the engine knows about an input before decoding it.
-
-    ``frame_count`` is exact only when ``frame_count_exact`` (the container's own frame count, or a count
-    of an image folder); otherwise it is an estimate from duration x frame rate, good for a progress bar but
-    never a proof of lost frames. Colour fields use FFmpeg's names ("bt709", "smpte2084", "tv", ...), None
-    when the source does not say. ``start_time`` is the first frame's presentation time in seconds.
-    """
-
-    path: str
-    width: int  # upright, after rotation
-    height: int
-    frame_count: int | None
-    fps: float | None
-    time_base: Fraction | None
-    rotation: int = 0  # degrees counter-clockwise applied to decoded frames
-    bit_depth: int = 8
-    is_image: bool = False
-    duration: float | None = None  # seconds
-    audio_streams: int = 0
-    subtitle_streams: int = 0
-    warnings: list[str] = field(default_factory=list)
-    frame_count_exact: bool = False
-    start_time: float | None = None
-    video_stream_index: int | None = None
-    codec: str | None = None
-    pix_fmt: str | None = None
-    sample_aspect_ratio: Fraction | None = None  # pixel width / height; 1 for square pixels
-    display_aspect_ratio: Fraction | None = None  # of the whole picture, as shown
-    color_primaries: str | None = None
-    color_transfer: str | None = None
-    color_matrix: str | None = None
-    color_range: str | None = None
-    chroma_location: str | None = None
-    # HDR10: {"red": (x, y), "green": ..., "blue": ..., "white_point": ..., "min_luminance": cd/m2,
-    # "max_luminance": cd/m2} and {"max_cll": cd/m2, "max_fall": cd/m2}; None when absent.
-    mastering_display: dict | None = None
-    content_light: dict | None = None
-    field_order: str | None = None  # "progressive", "tt", "bb", "tb", "bt" or None (unknown)
-    interlaced: bool = False  # the first frames are coded interlaced
-    deinterlaced: bool = False  # frames() deinterlaces
-    # Streams the reader cannot decode, as (index, type, codec name): the joiner copies their packets.
-    undecodable_streams: list[tuple[int, str, str]] = field(default_factory=list)
-
-    @property
-    def mastering_display_x265(self) -> str | None:
-        """The mastering display in x265's ``master-display`` syntax (0.00002 and 0.0001 cd/m2 units)."""
-        md = self.mastering_display
-        if not md:
-            return None
-
-        def xy(key):
-            return f"({round(md[key][0] * 50000)},{round(md[key][1] * 50000)})"
-
-        return (f"G{xy('green')}B{xy('blue')}R{xy('red')}WP{xy('white_point')}"
-                f"L({round(md['max_luminance'] * 10000)},{round(md['min_luminance'] * 10000)})")
 
 
 def _rotation_steps(degrees: float | int | None) -> int:
@@ -258,6 +173,8 @@ class VideoReader:
     Raises:
         InputError: missing file, not a media file, no video stream, no decoder for it, or frames too small.
     """
+
+    is_video = True
 
     def __init__(self, path: str | Path, threads: str = "AUTO", deinterlace: str = "auto"):
         self.path = str(path)
@@ -686,7 +603,10 @@ def load_image(path: str | Path, high_bit_depth: bool = False) -> np.ndarray:
 
 
 class ImageReader:
-    """Read one still image or a folder of images (sorted by name) as a frame sequence."""
+    """Read one still image or a folder of images (sorted by name) as a frame sequence (a :class:`Reader`): image
+    ``i`` is stamped ``pts = i`` in :data:`IMAGE_TIME_BASE`."""
+
+    is_video = False
 
     def __init__(self, path: str | Path):
         p = Path(path)
@@ -703,7 +623,7 @@ class ImageReader:
         self.files = files
         self.path = str(p)
         self.decode_errors: list[str] = []
-        self.lost_frames = 0
+        self.lost_frames = 0  # an image that does not load raises; one of another size ends the sequence
         first = load_image(files[0])
         h, w = first.shape[:2]
         _check_size(str(files[0]), w, h)
@@ -718,7 +638,7 @@ class ImageReader:
             if rgb.shape[:2] != (self.info.height, self.info.width):
                 self.decode_errors.append(f"{f}: size {rgb.shape[1]}x{rgb.shape[0]} differs from the first image")
                 return
-            yield Frame(rgb=rgb, index=i)
+            yield Frame(rgb=rgb, index=i, pts=i, time_base=IMAGE_TIME_BASE)
 
     def close(self) -> None:
         pass
@@ -730,8 +650,8 @@ class ImageReader:
         self.close()
 
 
-def open_input(path: str | Path, deinterlace: str = "auto") -> VideoReader | ImageReader:
-    """Open a video file, an image, or a folder of images."""
+def open_input(path: str | Path, deinterlace: str = "auto") -> Reader:
+    """Open a video file, an image, or a folder of images (a :class:`VideoReader` or an :class:`ImageReader`)."""
     p = Path(path)
     if p.is_dir() or p.suffix.lower() in IMAGE_EXTENSIONS:
         return ImageReader(p)

@@ -12,7 +12,7 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 
 from ..depth.base import DepthSource, DisparityFrame
-from ..io.reader import Frame
+from ..io.types import Frame
 from .records import DepthRecord
 
 

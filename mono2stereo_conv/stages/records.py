@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..depth.base import DisparityFrame
-from ..io.reader import Frame
+from ..io.types import Frame
 from ..synthesis.strength import ScaleStats
 
 

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from ..config import StereoConfig
 from ..depth.base import DepthSource, DisparityFrame
-from ..io.reader import Frame
+from ..io.types import Frame
 from ..stages.records import DepthRecord, DisparityRecord, StatsRecord, StereoFrame
 from ..stages.depth import DepthStage
 from ..stages.mapping import DisparityMapping
