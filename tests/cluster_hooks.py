@@ -3,7 +3,8 @@
 * ``M2S_TEST_HASH_DIR``: every picture handed to the encoder is hashed (sha256 of the packed RGB array) into
   ``<dir>/pictures-<pid>.txt`` as ``output-name pts hash`` lines, so that two runs can be compared picture for picture
   (x264 output is not bit-reproducible across different segment cuts).
-* ``<dir>/slow`` present: every frame's depth is delayed 50 ms, so a test can kill a process mid-unit.
+* ``<dir>/slow`` present: every frame's depth is delayed 50 ms and its encoding 50 ms (the encoder's delay paces the
+  segments even when the look-ahead windows let the depth run ahead), so a test can kill a process mid-unit.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ def hash_dir() -> Path | None:
 
 def _hashing_encode(self, images, pts):
     folder = hash_dir()
+    if folder is not None and (folder / "slow").exists():
+        time.sleep(0.05)
     if folder is not None:
         digest = hashlib.sha256(b"".join(img.tobytes() for img in images)).hexdigest()
         work = next(p for p in self.path.parents if p.name.endswith(".m2s-work"))
