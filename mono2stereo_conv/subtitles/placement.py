@@ -15,6 +15,7 @@ no event goes behind what it covers).
 from __future__ import annotations
 
 import bisect
+import itertools
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -178,7 +179,7 @@ def bounded_steps(events: list[pysubs2.SSAEvent], depths: list[float], step: flo
     """Raise depths so that events less than :data:`NEAR_S` apart (in time order) differ by at most ``step``."""
     order = sorted(range(len(events)), key=lambda k: (events[k].start, k))
     out = list(depths)
-    pairs = [(a, b) for a, b in zip(order, order[1:], strict=False) if events[b].start - events[a].end < NEAR_S * 1000]
+    pairs = [(a, b) for a, b in itertools.pairwise(order) if events[b].start - events[a].end < NEAR_S * 1000]
     for a, b in pairs:  # forward, then backward: both directions of every pair hold after the two passes
         out[b] = max(out[b], out[a] - step)
     for a, b in reversed(pairs):
