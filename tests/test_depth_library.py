@@ -144,3 +144,18 @@ def test_kill_9_of_m2s_depth_then_resume_finishes_without_redoing_finished_files
     assert [len(list(read_depth_export(depths / f"{n}.depth.mkv"))) for n in "abc"] == [10, 60, 60]
     assert not list(depths.glob(".*"))
     assert run.stdout.splitlines()[-1] == "3 of 3 file(s) converted"
+
+
+def test_m2s_depth_refuses_a_folder_of_stored_depth_in_one_line(tmp_path):
+    """``m2s depth films --depth DIR`` would re-encode per-film depth files that convert reads as they are: one
+    usage line saying so, nothing written (it used to fail every file with "depth folder holds no images")."""
+    from click.testing import CliRunner
+
+    from mono2stereo_conv.cli import main
+
+    films = tmp_path / "films"
+    films.mkdir()
+    shots_clip(films / "a", 6, ())
+    result = CliRunner().invoke(main, ["depth", str(films), "-o", str(tmp_path / "out"), "--depth", str(films)])
+    assert result.exit_code == 2 and "a folder of stored depth needs no export" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "out").exists()

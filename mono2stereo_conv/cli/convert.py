@@ -216,8 +216,9 @@ def convert(ctx: click.Context, inputs, output, preset, recursive, skip_existing
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     if plan.skipped:
-        click.echo(f"note: skipped {len(plan.skipped)} file(s) named as this tool's outputs, or MPO (stereo already; "
-                   f"e.g. {plan.skipped[0]}); name a file to convert it", err=True)
+        click.echo(f"note: skipped {len(plan.skipped)} file(s) that are not inputs: this tool's outputs (by their "
+                   f"layout tag), depth files beside their video, MPO photos (e.g. {plan.skipped[0]}); name a file "
+                   "to convert it", err=True)
     if not plan.jobs:
         raise click.UsageError("no input videos or photos left to convert")
     jobs, configs, refused = per_file_depth(cfg, plan)

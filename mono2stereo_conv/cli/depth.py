@@ -59,6 +59,9 @@ def depth(inputs, output, depth_source, depth_path, pipeline, weights_dir, revis
         raise click.UsageError(str(exc)) from None
     if not plan.jobs:
         raise click.UsageError("no input videos left to write the depth of")
+    if batch.is_depth_library(cfg):
+        raise click.UsageError(f"{depth_path}: --depth here re-encodes one depth file; a folder of stored depth needs "
+                               "no export: give it to m2s convert, preview or analyze as --depth DIR")
     progress, keep = not no_progress, skip_existing or resume
     if cluster:
         from ..cluster import depth_on_cluster
